@@ -1,0 +1,2 @@
+# metrics.csv in the run directory only.
+backend: csv

@@ -1,0 +1,16 @@
+# @package _global_
+# The GPU default: thousands of envs on MJX, short rollouts, large minibatches
+# (aim: Base RL >= 76% test success within about 10 minutes on one H100).
+env:
+  backend: mjx
+  num_envs: 2048
+  check_actions: false   # TanhNormal actions are inside the spec by construction
+trainer:
+  iterations: 600
+  frames_per_env: 32
+  eval_interval: 50
+  eval_max_maps: null
+  checkpoint_interval: 50
+ppo:
+  minibatch_size: 16384
+  anneal_lr: true

@@ -1,0 +1,19 @@
+# Task VAE on the real training split (GCL's decoder G): `gcl vae train` (this file is the default)
+# or `gcl vae train --config real train.epochs=300 out=/tmp/vae.pt`.
+data:
+  source: real          # real: the training split of the task set below; generated: barn_nav's generator
+  taskset: null         # a .npz task file (gcl maps ...); null: barn_nav's default task set
+model:
+  latent_dim: 32        # paper Table I
+  channels: [32, 64, 64]
+train:
+  epochs: 600
+  batch_size: 64
+  lr: 1.0e-3
+  beta: 1.0
+  augment: true         # mirror r -> 29 - r, flip c -> 29 - c (both keep start/goal valid)
+  seed: 0
+eval:
+  num_prior: 512        # prior samples for the density / path-length check
+  seed: 0
+out: assets/vae_real.pt

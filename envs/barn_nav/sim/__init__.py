@@ -1,0 +1,72 @@
+"""Simulation of BARN worlds: configs, episode rules, the JAX lidar and the two backends.
+
+* ``"mjx"`` (:class:`~barn_nav.sim.mjx_backend.MjxBackend`): pure JAX over a batched state
+  pytree, constants from the MJX model of the slot scene, torch in and out through DLPack.
+* ``"mujoco"`` (:class:`~barn_nav.sim.mujoco_backend.MujocoBackend`): the MuJoCo C engine,
+  one model and data per environment, native rangefinders and contacts.
+
+Importing this package keeps JAX from preallocating most of the GPU (torch shares it);
+set ``XLA_PYTHON_CLIENT_PREALLOCATE`` or ``XLA_PYTHON_CLIENT_MEM_FRACTION`` yourself before
+the first import to override. The backends load lazily (they pull in JAX or MuJoCo).
+"""
+
+from __future__ import annotations
+
+import os
+
+if "XLA_PYTHON_CLIENT_MEM_FRACTION" not in os.environ:
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+from barn_nav.sim.config import RewardConfig, SimConfig  # noqa: E402
+
+BACKENDS = {"mjx": "barn_nav.sim.mjx_backend:MjxBackend", "mujoco": "barn_nav.sim.mujoco_backend:MujocoBackend"}
+
+__all__ = ["BACKENDS", "STATE_KEYS", "RewardConfig", "SimConfig", "check_action", "check_reset_args", "make_backend"]
+
+
+def make_backend(name: str, num_envs: int, sim: SimConfig | None = None, reward: RewardConfig | None = None,
+                 device: str = "cpu", seed: int = 0):
+    """Instantiate backend ``name`` (``"mjx"`` or ``"mujoco"``); unknown names raise ``TaskError``."""
+    import importlib
+
+    from barn_nav.maps.taskset import TaskError
+
+    if name not in BACKENDS:
+        raise TaskError(f"unknown simulation backend {name!r}; expected one of {', '.join(BACKENDS)}")
+    module, cls = BACKENDS[name].split(":")
+    return getattr(importlib.import_module(module), cls)(num_envs, sim=sim, reward=reward, device=device, seed=seed)
+
+
+#: keys of a backend's ``get_state()`` dict
+STATE_KEYS = ("pose", "velocity", "obstacles", "grids", "step_count", "path_length", "start_distance",
+              "success", "collision", "lidar")
+
+
+def _describe(x) -> str:
+    return f"{getattr(x, 'dtype', type(x).__name__)} {list(getattr(x, 'shape', []))}"
+
+
+def check_reset_args(mask, grids, num_envs: int, num_slots: int, name: str) -> None:
+    """Raise ``TaskError`` unless ``mask [N]`` and ``grids [N, 30, 30]`` are bool tensors fitting the scene."""
+    import torch
+
+    from barn_nav import geometry as G
+    from barn_nav.maps.taskset import TaskError
+    from barn_nav.mjcf import check_slot_tasks
+
+    if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or tuple(mask.shape) != (num_envs,):
+        raise TaskError(f"{name}.reset: mask must be a bool tensor of shape [{num_envs}], got {_describe(mask)}")
+    want = (num_envs, G.GRID_SIZE, G.GRID_SIZE)
+    if not isinstance(grids, torch.Tensor) or grids.dtype != torch.bool or tuple(grids.shape) != want:
+        raise TaskError(f"{name}.reset: grids must be a bool tensor of shape {list(want)}, got {_describe(grids)}")
+    check_slot_tasks(mask.to(grids.device), grids, num_slots, source=f"{name}.reset")
+
+
+def check_action(action, num_envs: int, name: str) -> None:
+    """Raise ``TaskError`` unless ``action`` is a float tensor ``[N, 2]``."""
+    import torch
+
+    from barn_nav.maps.taskset import TaskError
+
+    if not isinstance(action, torch.Tensor) or tuple(action.shape) != (num_envs, 2) or not action.is_floating_point():
+        raise TaskError(f"{name}.step: action must be a float tensor of shape [{num_envs}, 2], got {_describe(action)}")

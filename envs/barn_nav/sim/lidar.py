@@ -1,0 +1,138 @@
+"""Planar lidar and footprint collision against vertical cylinders, exact and batched.
+
+Every obstacle of a BARN world is a vertical cylinder standing on the floor and taller than
+the laser (1 m vs 0.32 m), and every beam is horizontal, so a beam's first hit in 3D is the
+first hit of the 2D ray against the cylinder's circle: the ranges are exact, not sampled.
+Likewise the chassis box spans z 0.03 .. 0.30 inside every cylinder's height, so the box
+touches a cylinder exactly when its footprint rectangle is closer than the radius to the
+cylinder's centre.
+
+The functions are written once against an array namespace ``xp`` (``numpy`` or
+``jax.numpy``); :func:`ray_circle_ranges` and :func:`footprint_collides` are the JAX entry
+points, ``*_np`` the float64 numpy twins used by tests.
+
+Ray-circle first hit for a ray from ``o`` along unit ``u`` and a circle ``(c, r)``, with
+``f = c - o``: ``b = f . u`` (along-beam), ``p = f x u`` (perpendicular offset); the ray meets
+the circle iff ``|p| <= r``, at ``t = b -/+ sqrt(r^2 - p^2)``; the first hit is the smaller
+root that is ``>= 0`` (a laser inside a cylinder reads its far wall, as MuJoCo's ray caster
+does). Computing ``p`` directly (rather than ``|f|^2 - b^2``) keeps float32 grazing hits
+accurate to well under a micrometre.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+#: coordinate used to pad obstacle chunks; a circle there is never hit
+_FAR = 1.0e6
+
+
+def _laser_frame(xp, origin, yaw, centres):
+    """Obstacle centres in each laser's frame: ``(lx, ly)`` each ``[N, K]``."""
+    if centres.ndim == 2:
+        centres = centres[None]
+    rx = centres[..., 0] - origin[:, None, 0]
+    ry = centres[..., 1] - origin[:, None, 1]
+    c, s = xp.cos(yaw)[:, None], xp.sin(yaw)[:, None]
+    return c * rx + s * ry, c * ry - s * rx
+
+
+def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range):
+    """Nearest hit per beam, ``lx, ly [N, K]``, ``cos_a, sin_a [B]`` -> ``[N, B]`` (<= max_range)."""
+    lx, ly = lx[:, None, :], ly[:, None, :]
+    ca, sa = cos_a[None, :, None], sin_a[None, :, None]
+    along = lx * ca + ly * sa
+    perp = lx * sa - ly * ca
+    disc = radius * radius - perp * perp
+    root = xp.sqrt(xp.maximum(disc, 0.0))
+    near, far = along - root, along + root
+    t = xp.where(near >= 0, near, far)
+    t = xp.where((disc >= 0) & (t >= 0), t, max_range)
+    return xp.minimum(t.min(axis=-1), max_range)
+
+
+def ray_circle_ranges_np(origin, yaw, centres, angles, radius, max_range):
+    """Numpy float64 twin of :func:`ray_circle_ranges` (same arguments and result)."""
+    origin, yaw, centres, angles = (np.asarray(a, np.float64) for a in (origin, yaw, centres, angles))
+    lx, ly = _laser_frame(np, origin, yaw, centres)
+    return _first_hits(np, lx, ly, np.cos(angles), np.sin(angles), radius, max_range)
+
+
+@partial(jax.jit, static_argnames=("chunk",))
+def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: int = 0, num_valid=None):
+    """Exact 2D lidar: range of each beam to the first circle it hits.
+
+    Args:
+        origin: ``[N, 2]`` laser positions (world, m).
+        yaw: ``[N]`` laser headings (rad).
+        centres: ``[K, 2]`` (shared) or ``[N, K, 2]`` (per environment) circle centres (m).
+        angles: ``[B]`` beam directions in the laser frame (rad, counter-clockwise).
+        radius: circle radius (m).
+        max_range: range of a beam that hits nothing, and the cap of every range (m).
+        chunk: 0 -> one broadcast over all ``K`` (XLA fuses the ``[N, B, K]`` terms into the
+            min-reduction); ``k > 0`` -> ``lax.scan`` over obstacle chunks of ``k`` carrying the
+            running minimum (``[N, B, k]`` live at a time).
+        num_valid: with ``chunk > 0``, optional int scalar (may be traced): only the first
+            ``num_valid`` centres of every row can be hit (the rest are parked far away), so
+            chunks past it are skipped (a ``while`` loop with a data-dependent trip count).
+
+    Returns:
+        ``[N, B]`` ranges (m), dtype of ``origin``.
+    """
+    lx, ly = _laser_frame(jnp, origin, yaw, centres)
+    cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
+    k = lx.shape[1]
+    if chunk <= 0 or chunk >= k:
+        return _first_hits(jnp, lx, ly, cos_a, sin_a, radius, max_range)
+    pad = (-k) % chunk
+    lx = jnp.pad(lx, ((0, 0), (0, pad)), constant_values=_FAR)
+    ly = jnp.pad(ly, ((0, 0), (0, pad)), constant_values=_FAR)
+    n = lx.shape[0]
+    lx = lx.reshape(n, -1, chunk).transpose(1, 0, 2)
+    ly = ly.reshape(n, -1, chunk).transpose(1, 0, 2)
+
+    init = jnp.full((n, angles.shape[0]), max_range, dtype=origin.dtype)
+    if num_valid is None:
+        def body(best, xy):
+            return jnp.minimum(best, _first_hits(jnp, xy[0], xy[1], cos_a, sin_a, radius, max_range)), None
+
+        return jax.lax.scan(body, init, (lx, ly))[0]
+
+    def chunk_body(i, best):
+        cx, cy = lx[i], ly[i]
+        return jnp.minimum(best, _first_hits(jnp, cx, cy, cos_a, sin_a, radius, max_range))
+
+    num_chunks = jnp.minimum((jnp.asarray(num_valid, jnp.int32) + chunk - 1) // chunk, lx.shape[0])
+    return jax.lax.fori_loop(0, num_chunks, chunk_body, init)
+
+
+def _footprint(xp, pose, centres, half_extents, radius):
+    lx, ly = _laser_frame(xp, pose[:, :2], pose[:, 2], centres)
+    dx = xp.maximum(xp.abs(lx) - half_extents[0], 0.0)
+    dy = xp.maximum(xp.abs(ly) - half_extents[1], 0.0)
+    return (dx * dx + dy * dy < radius * radius).any(axis=-1)
+
+
+def footprint_collides_np(pose, centres, half_extents, radius):
+    """Numpy float64 twin of :func:`footprint_collides`."""
+    pose, centres = np.asarray(pose, np.float64), np.asarray(centres, np.float64)
+    return _footprint(np, pose, centres, np.asarray(half_extents, np.float64), radius)
+
+
+def footprint_collides(pose, centres, half_extents, radius):
+    """Whether each footprint rectangle overlaps any circle.
+
+    Args:
+        pose: ``[N, 3]`` rectangle centre (x, y) and heading (rad), world frame.
+        centres: ``[K, 2]`` or ``[N, K, 2]`` circle centres (m).
+        half_extents: ``[2]`` half length (along the heading) and half width (m).
+        radius: circle radius (m).
+
+    Returns:
+        ``[N]`` bool, true where the rectangle-to-centre distance is below ``radius``.
+    """
+    return _footprint(jnp, pose, centres, half_extents, radius)

@@ -1,0 +1,369 @@
+"""The ``mjx`` backend: batched BARN simulation in pure JAX, constants from the MJX model.
+
+Why not ``mjx.step``: measured on an H100 at 4096 envs x 300 obstacles, MJX contacts cost
+407 ms/step, 720 MJX rangefinders 67 ms/step (and MJX ray casting has no cylinder case), and
+a bare ``mjx.step`` of the 3-DOF base has a 12-16 ms floor, while the exact 2D ray-circle
+lidar runs at over 5 M scans/s. So the robot is integrated by :mod:`barn_nav.sim.rules`,
+collision is the exact footprint-rectangle vs cylinder test of :mod:`barn_nav.sim.lidar` at
+every substep, and the lidar is the exact 2D ray-circle cast once per control step.
+
+MJX is the single source of geometry: the slot scene of :func:`barn_nav.mjcf.compile_slot_scene`
+goes through ``mjx.put_model`` and :class:`SceneConstants` reads the footprint box, the laser
+site, the beam directions (rangefinder site frames), the cylinder radius, the range cutoff and
+the fixed cylinders from it. With ``SimConfig.mjx_kinematics`` the laser pose each step comes
+from ``mjx.kinematics`` of that model instead of the closed-form transform (same numbers).
+The MJX copy of the model has collisions switched off (MJX has no box-cylinder pair and the
+backend never asks MJX for contacts).
+
+Layers: :class:`SimState` (a pytree held on the device), :class:`MjxSim` (pure functions
+``reset``, ``step``, ``rollout`` over states, jit-able) and :class:`MjxBackend` (the torch
+interface shared with the ``mujoco`` backend, bridged by DLPack without host copies).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import NamedTuple
+
+import barn_nav.sim  # noqa: F401  (sets the XLA memory flags before jax loads)
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import torch
+import torch.utils.dlpack
+from mujoco import mjx
+
+from barn_nav import geometry as G
+from barn_nav import mjcf
+from barn_nav.maps.taskset import TaskError
+from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, lidar, rules
+from barn_nav.sim.config import RewardConfig, SimConfig
+
+
+class SimState(NamedTuple):
+    """Batched simulator state (``N`` envs, ``K`` obstacle slots, ``B`` beams), float32."""
+
+    pose: jax.Array  #: [N, 3] x, y (m), yaw (rad), world frame
+    velocity: jax.Array  #: [N, 2] tracked body velocity v (m/s), w (rad/s)
+    obstacles: jax.Array  #: [N, K, 2] slot cylinder centres (m); unused slots parked far away
+    step_count: jax.Array  #: [N] int32 control steps this episode
+    path_length: jax.Array  #: [N] metres driven this episode
+    start_distance: jax.Array  #: [N] start-goal distance of the episode (m)
+    success: jax.Array  #: [N] bool, last step reached the goal
+    collision: jax.Array  #: [N] bool, last step collided
+    lidar: jax.Array  #: [N, B] ranges at the current pose (m)
+
+
+class SceneConstants(NamedTuple):
+    """Geometry read from the compiled slot scene (arrays on the device)."""
+
+    fixed: jax.Array  #: [F, 2] fixed cylinder centres (corridor + side walls)
+    cells: jax.Array  #: [840, 2] interior cell centres in slot-fill order
+    parked: jax.Array  #: [K, 2] parking positions of unused slots
+    beam_angles: jax.Array  #: [B] beam directions in the body frame (rad)
+    laser_xy: jax.Array  #: [2] laser position in the body frame (m)
+    half_extents: jax.Array  #: [2] footprint half length, half width (m)
+    footprint_xy: jax.Array  #: [2] footprint centre in the body frame (m)
+    radius: float  #: cylinder radius (m)
+    max_range: float  #: rangefinder cutoff (m)
+
+    @classmethod
+    def from_model(cls, mj_model: mujoco.MjModel, model: mjx.Model, num_slots: int) -> "SceneConstants":
+        def gid(name):
+            return mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+        def sid(name):
+            return mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, name)
+
+        geom_pos, geom_size = np.asarray(model.geom_pos), np.asarray(model.geom_size)
+        site_pos, site_quat = np.asarray(model.site_pos), np.asarray(model.site_quat)
+        names = [mj_model.geom(i).name for i in range(mj_model.ngeom)]
+        fixed = [i for i, n in enumerate(names) if n.startswith(mjcf.FIXED_PREFIX)]
+        chassis, slot0 = gid(mjcf.CHASSIS_GEOM), gid(f"{mjcf.SLOT_PREFIX}000")
+        beam_sites = mj_model.sensor_objid[mj_model.sensor_type == mujoco.mjtSensor.mjSENS_RANGEFINDER]
+        zaxis = np.zeros((len(beam_sites), 9))
+        for row, quat in zip(zaxis, site_quat[beam_sites].astype(np.float64)):
+            mujoco.mju_quat2Mat(row, quat)
+        zaxis = zaxis.reshape(-1, 3, 3)[:, :, 2]
+        f32 = lambda a: jnp.asarray(np.asarray(a, np.float32))  # noqa: E731
+        return cls(
+            fixed=f32(geom_pos[fixed, :2]),
+            cells=f32(mjcf.interior_cell_centres()),
+            parked=f32(mjcf.parked_slots(num_slots)),
+            beam_angles=f32(np.arctan2(zaxis[:, 1], zaxis[:, 0])),
+            laser_xy=f32(site_pos[sid(mjcf.LASER_SITE), :2]),
+            half_extents=f32(geom_size[chassis, :2]),
+            footprint_xy=f32(geom_pos[chassis, :2]),
+            radius=float(geom_size[slot0, 0]),
+            max_range=float(np.asarray(model.sensor_cutoff)[0]),
+        )
+
+
+def _body_point(pose, xy):
+    """World position of body-frame point ``xy [2]`` for poses ``[N, 3]`` -> ``[N, 2]``."""
+    c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
+    return pose[:, :2] + jnp.stack([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]], axis=-1)
+
+
+class MjxSim:
+    """Pure, jit-able simulation functions over :class:`SimState` (this object is immutable).
+
+    Args:
+        sim, reward: configs (static).
+        mj_model: the compiled slot scene (``MjModel`` of :func:`barn_nav.mjcf.compile_slot_scene`).
+        device: JAX device for the constants.
+    """
+
+    def __init__(self, sim: SimConfig, reward: RewardConfig, mj_model: mujoco.MjModel, device=None):
+        self.sim, self.reward = sim, reward
+        self.num_slots = sim.max_interior_obstacles
+        mj_model = _without_contacts(mj_model)
+        self.model = mjx.put_model(mj_model, device=device)
+        self.laser_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, mjcf.LASER_SITE)
+        with jax.default_device(device) if device is not None else contextlib.nullcontext():
+            self.scene = SceneConstants.from_model(mj_model, self.model, self.num_slots)
+
+    # ----------------------------------------------------------------- geometry
+    def slots_from_grids(self, grids):
+        """Slot positions of tasks, ``grids [N, 30, 30] bool -> [N, K, 2]`` (on device, no loops).
+
+        Occupied interior cells fill the first slots in row-major order, the rest are parked.
+        Tasks with more interior cells than slots keep only the first ``K`` (the torch
+        interface rejects them before they get here).
+        """
+        flat = grids[:, mjcf.INTERIOR_ROWS].reshape(grids.shape[0], -1)
+        order = jnp.argsort(jnp.logical_not(flat).astype(jnp.int8), axis=1, stable=True)[:, : self.num_slots]
+        valid = jnp.arange(self.num_slots)[None, :] < flat.sum(axis=1, keepdims=True)
+        return jnp.where(valid[..., None], self.scene.cells[order], self.scene.parked[None])
+
+    def laser_pose(self, pose):
+        """Laser origin ``[N, 2]`` and heading ``[N]`` of robot poses ``[N, 3]``."""
+        if self.sim.mjx_kinematics:
+            data = jax.vmap(self._kinematics)(pose)
+            xmat = data.site_xmat[:, self.laser_site]
+            return data.site_xpos[:, self.laser_site, :2], jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0])
+        return _body_point(pose, self.scene.laser_xy), pose[:, 2]
+
+    def _kinematics(self, qpos):
+        data = mjx.make_data(self.model).replace(qpos=qpos)
+        return mjx.kinematics(self.model, data)
+
+    def scan(self, pose, obstacles):
+        """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``."""
+        origin, yaw = self.laser_pose(pose)
+        s = self.scene
+        fixed = lidar.ray_circle_ranges(origin, yaw, s.fixed, s.beam_angles, s.radius, s.max_range,
+                                        chunk=self.sim.lidar_chunk)
+        # occupied slots come first in every row: cast only up to the batch's fullest task
+        occupied = (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1).max()
+        slots = lidar.ray_circle_ranges(origin, yaw, obstacles, s.beam_angles, s.radius, s.max_range,
+                                        chunk=self.sim.lidar_chunk, num_valid=occupied)
+        return jnp.minimum(fixed, slots)
+
+    def collides(self, pose, obstacles):
+        """Footprint overlap ``[N]`` bool at poses ``[N, 3]``."""
+        s = self.scene
+        box = jnp.concatenate([_body_point(pose, s.footprint_xy), pose[:, 2:]], axis=-1)
+        return (lidar.footprint_collides(box, s.fixed, s.half_extents, s.radius)
+                | lidar.footprint_collides(box, obstacles, s.half_extents, s.radius))
+
+    # ------------------------------------------------------------------ episode
+    def init_state(self, num_envs: int) -> SimState:
+        """Every env at the start of an empty field (all slots parked); call :meth:`reset` next."""
+        obstacles = jnp.broadcast_to(self.scene.parked, (num_envs, self.num_slots, 2))
+        return self.reset(_empty_state(num_envs, self.num_slots, self.sim.num_beams),
+                          jnp.ones(num_envs, bool), obstacles)
+
+    def reset(self, state: SimState, mask, new_obstacles) -> SimState:
+        """Restart the envs where ``mask [N]`` at the start pose among ``new_obstacles [N, K, 2]``.
+
+        Rows of ``new_obstacles`` outside ``mask`` are ignored.
+        """
+        n = state.pose.shape[0]
+        start = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (n, 3))
+        m1, m2 = mask[:, None], mask[:, None, None]
+        pose = jnp.where(m1, start, state.pose)
+        obstacles = jnp.where(m2, new_obstacles.astype(jnp.float32), state.obstacles)
+        zero = jnp.zeros(n, jnp.float32)
+        return SimState(
+            pose=pose,
+            velocity=jnp.where(m1, 0.0, state.velocity),
+            obstacles=obstacles,
+            step_count=jnp.where(mask, 0, state.step_count),
+            path_length=jnp.where(mask, zero, state.path_length),
+            start_distance=jnp.where(mask, rules.START_GOAL_DISTANCE, state.start_distance),
+            success=state.success & ~mask,
+            collision=state.collision & ~mask,
+            lidar=jnp.where(m1, self.scan(pose, obstacles), state.lidar),
+        )
+
+    def reset_from_grids(self, state: SimState, mask, grids) -> SimState:
+        """:meth:`reset` with the obstacles of task grids ``[N, 30, 30]`` bool."""
+        return self.reset(state, mask, self.slots_from_grids(grids))
+
+    def step(self, state: SimState, action) -> tuple[SimState, dict]:
+        """One control step for every env: ``action [N, 2]`` = commanded (v, w).
+
+        Returns the new state and the outputs (see :meth:`observe`, plus ``reward``).
+        """
+        sim = self.sim
+        command = rules.clip_command(action.astype(jnp.float32), sim, jnp)
+        pose, velocity, odometer = state.pose, state.velocity, state.path_length
+        hit = jnp.zeros(pose.shape[0], bool)
+        for _ in range(sim.substeps):
+            new = rules.substep(pose, velocity, odometer, command, sim, jnp)
+            pose, velocity, odometer = (jnp.where(hit.reshape(-1, *([1] * (a.ndim - 1))), a, b)
+                                        for a, b in zip((pose, velocity, odometer), new))
+            hit = hit | self.collides(pose, state.obstacles)
+        step_count = state.step_count + 1
+        out = rules.episode_step(state.pose, pose, hit, step_count, state.start_distance, sim, self.reward, jnp)
+        new_state = SimState(pose=pose, velocity=velocity, obstacles=state.obstacles, step_count=step_count,
+                             path_length=odometer, start_distance=state.start_distance,
+                             success=out["success"], collision=hit, lidar=self.scan(pose, state.obstacles))
+        return new_state, self.observe(new_state, out["reward"])
+
+    def observe(self, state: SimState, reward=None) -> dict:
+        """The backend outputs of a state (``reward`` defaults to zeros)."""
+        n = state.pose.shape[0]
+        terminated = state.success | state.collision
+        goal = rules.goal_observation(state.pose, jnp)
+        return dict(
+            lidar=state.lidar, goal=goal, velocity=state.velocity, pose=state.pose,
+            reward=jnp.zeros(n, jnp.float32) if reward is None else reward.astype(jnp.float32),
+            terminated=terminated,
+            truncated=(state.step_count >= self.sim.max_steps) & ~terminated,
+            success=state.success, collision=state.collision,
+            progress=jnp.clip(1.0 - goal[:, 0] / state.start_distance, 0.0, 1.0),
+            path_length=state.path_length, step_count=state.step_count,
+        )
+
+    def rollout(self, state: SimState, actions, auto_reset: bool = False) -> tuple[SimState, dict]:
+        """``T`` steps in one ``lax.scan``: ``actions [T, N, 2]`` -> (state, outputs stacked ``[T, ...]``).
+
+        With ``auto_reset`` an env that terminates or truncates restarts at the start of the same
+        task right after the step (its outputs at that step are the final ones).
+        """
+
+        def body(s, action):
+            s, out = self.step(s, action)
+            if auto_reset:
+                s = self.reset(s, out["terminated"] | out["truncated"], s.obstacles)
+            return s, out
+
+        return jax.lax.scan(body, state, actions)
+
+
+def _without_contacts(mj_model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy with every geom out of collision (MJX lacks box-cylinder; contacts are not used)."""
+    model = mj_model.__copy__()
+    model.geom_contype[:] = 0
+    model.geom_conaffinity[:] = 0
+    return model
+
+
+def _empty_state(n: int, k: int, b: int) -> SimState:
+    f = jnp.zeros
+    return SimState(pose=f((n, 3)), velocity=f((n, 2)), obstacles=f((n, k, 2)), step_count=f(n, jnp.int32),
+                    path_length=f(n), start_distance=jnp.full(n, rules.START_GOAL_DISTANCE, jnp.float32),
+                    success=f(n, bool), collision=f(n, bool), lidar=f((n, b)))
+
+
+# ------------------------------------------------------------------- torch interface
+def _jax_device(device: torch.device):
+    platform = "gpu" if device.type == "cuda" else "cpu"
+    try:
+        devices = jax.devices(platform)
+    except RuntimeError as exc:
+        raise TaskError(f"mjx backend: JAX has no {platform} device for torch device {device} ({exc})") from None
+    return devices[device.index or 0]
+
+
+def to_jax(tensor: torch.Tensor) -> jax.Array:
+    """Zero-copy torch -> JAX (DLPack), same device."""
+    return jax.dlpack.from_dlpack(tensor.contiguous())
+
+
+def to_torch(array: jax.Array) -> torch.Tensor:
+    """Zero-copy JAX -> torch (DLPack), same device."""
+    return torch.utils.dlpack.from_dlpack(array)
+
+
+class MjxBackend:
+    """Batched BARN simulation on JAX behind the torch backend interface.
+
+    Args:
+        num_envs: ``N``.
+        sim, reward: configs (defaults when ``None``).
+        device: torch device of the tensors in and out (``"cuda"``, ``"cuda:1"``, ``"cpu"``);
+            JAX runs on the matching device.
+        seed: kept for the shared backend signature; the simulation is deterministic.
+
+    All outputs are dicts of torch tensors on ``device`` (zero-copy views of JAX buffers):
+    ``lidar [N, B]``, ``goal [N, 2]``, ``velocity [N, 2]``, ``pose [N, 3]`` float32,
+    ``reward [N]``, ``progress [N]``, ``path_length [N]`` float32, ``terminated``,
+    ``truncated``, ``success``, ``collision`` ``[N]`` bool, ``step_count [N]`` int32.
+    Call :meth:`reset` with every env in ``mask`` before the first :meth:`step`.
+    """
+
+    name = "mjx"
+
+    def __init__(self, num_envs: int, sim: SimConfig | None = None, reward: RewardConfig | None = None,
+                 device: str | torch.device = "cuda", seed: int = 0):
+        self.num_envs, self.seed = int(num_envs), int(seed)
+        self.sim, self.reward = sim or SimConfig(), reward or RewardConfig()
+        self.device = torch.device(device)
+        self.jax_device = _jax_device(self.device)
+        self.mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
+        self.core = MjxSim(self.sim, self.reward, self.mj_model, device=self.jax_device)
+        self._reset = jax.jit(self.core.reset_from_grids)
+        self._step = jax.jit(self.core.step)
+        self._observe = jax.jit(self.core.observe)
+        self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
+        with jax.default_device(self.jax_device):
+            self.state = jax.jit(self.core.init_state, static_argnums=0)(self.num_envs)
+        self.grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
+
+    def _outputs(self, out: dict) -> dict[str, torch.Tensor]:
+        return {k: to_torch(v) for k, v in out.items()}
+
+    def reset(self, mask: torch.Tensor, grids: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored)."""
+        check_reset_args(mask, grids, self.num_envs, self.core.num_slots, self.name)
+        mask, grids = mask.to(self.device), grids.to(self.device)
+        self.state = self._reset(self.state, to_jax(mask), to_jax(grids))
+        self.grids = torch.where(mask[:, None, None], grids, self.grids)
+        return self._outputs(self._observe(self.state))
+
+    def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
+        check_action(action, self.num_envs, self.name)
+        self.state, out = self._step(self.state, to_jax(action.to(self.device, torch.float32)))
+        return self._outputs(out)
+
+    def rollout(self, actions: torch.Tensor, auto_reset: bool = False) -> dict[str, torch.Tensor]:
+        """``T`` steps in one compiled scan, ``actions [T, N, 2]`` -> outputs ``[T, N, ...]``."""
+        self.state, out = self._rollout(self.state, to_jax(actions.to(self.device, torch.float32)),
+                                        auto_reset=auto_reset)
+        return self._outputs(out)
+
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """Everything needed to continue bit-identically (copies, safe to keep)."""
+        d = {k: to_torch(v).clone() for k, v in self.state._asdict().items()}
+        d["grids"] = self.grids.clone()
+        return d
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes)."""
+        missing = [k for k in STATE_KEYS if k not in state]
+        if missing:
+            raise TaskError(f"{self.name}.set_state: missing keys {', '.join(missing)}")
+        fields = {}
+        for key, current in self.state._asdict().items():
+            value = state[key].to(self.device)
+            if tuple(value.shape) != tuple(current.shape):
+                raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
+                                f"expected {list(current.shape)}")
+            fields[key] = jnp.asarray(to_jax(value.clone()), dtype=current.dtype)
+        self.state = SimState(**fields)
+        self.grids = state["grids"].to(self.device, torch.bool).clone()

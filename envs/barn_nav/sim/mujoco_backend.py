@@ -1,0 +1,179 @@
+"""The ``mujoco`` backend: BARN simulation on the MuJoCo C engine, one model and data per env.
+
+The reference implementation of the ``mjx`` backend's shortcuts: the same motion and episode
+rules (:mod:`barn_nav.sim.rules`, numpy float64), but collision from MuJoCo's own contacts
+(chassis box vs cylinder, penetration ``dist < 0``) at every substep and the lidar from the
+model's native rangefinder sensors (no hit -> ``max_range``).
+
+Each env owns a copy of the slot scene whose obstacle slots sit where its task puts them
+(``model.geom_pos``) and an ``MjData`` whose ``qpos`` is the integrated pose. Per substep:
+``mj_kinematics`` + ``mj_collision``; per control step: ``mj_sensorPos`` (the rangefinders) at
+the final pose. No ``mj_step``: the base is driven kinematically, there are no dynamics.
+CPU only; tensors in and out are CPU torch tensors.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import torch
+
+from barn_nav import geometry as G
+from barn_nav import mjcf
+from barn_nav.maps.taskset import TaskError
+from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, rules
+from barn_nav.sim.config import RewardConfig, SimConfig
+
+_STATE_DTYPES = {"pose": np.float64, "velocity": np.float64, "obstacles": np.float64, "step_count": np.int32,
+                 "path_length": np.float64, "start_distance": np.float64, "success": np.bool_,
+                 "collision": np.bool_, "lidar": np.float64}
+
+
+class MujocoBackend:
+    """BARN simulation on MuJoCo behind the torch backend interface (see ``MjxBackend``).
+
+    Args:
+        num_envs: ``N`` (one ``MjModel`` + ``MjData`` each).
+        sim, reward: configs (defaults when ``None``).
+        device: must be ``"cpu"``.
+        seed: kept for the shared backend signature; the simulation is deterministic.
+
+    State is float64 numpy; outputs are float32/bool/int32 CPU torch tensors with the same keys
+    and shapes as ``MjxBackend``.
+    """
+
+    name = "mujoco"
+
+    def __init__(self, num_envs: int, sim: SimConfig | None = None, reward: RewardConfig | None = None,
+                 device: str | torch.device = "cpu", seed: int = 0):
+        self.num_envs, self.seed = int(num_envs), int(seed)
+        self.sim, self.reward = sim or SimConfig(), reward or RewardConfig()
+        self.device = torch.device(device)
+        if self.device.type != "cpu":
+            raise TaskError(f"mujoco backend runs on the CPU only, got device {self.device}")
+        base = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
+        names = [base.geom(i).name for i in range(base.ngeom)]
+        self._slot_geoms = np.array([i for i, n in enumerate(names) if n.startswith(mjcf.SLOT_PREFIX)])
+        self._chassis = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, mjcf.CHASSIS_GEOM)
+        self._beams = np.flatnonzero(base.sensor_type == mujoco.mjtSensor.mjSENS_RANGEFINDER)
+        self._range_adr = base.sensor_adr[self._beams]
+        self.num_slots = len(self._slot_geoms)
+        self.models = [base.__copy__() for _ in range(self.num_envs)]
+        self.datas = [mujoco.MjData(m) for m in self.models]
+        n, k, b = self.num_envs, self.num_slots, len(self._beams)
+        self.pose = np.tile(np.array([*G.START_XY, G.START_YAW]), (n, 1))
+        self.velocity = np.zeros((n, 2))
+        self.obstacles = np.broadcast_to(mjcf.parked_slots(k), (n, k, 2)).copy()
+        self.step_count = np.zeros(n, np.int32)
+        self.path_length = np.zeros(n)
+        self.start_distance = np.full(n, rules.START_GOAL_DISTANCE)
+        self.success = np.zeros(n, bool)
+        self.collision = np.zeros(n, bool)
+        self.lidar = np.zeros((n, b))
+        self.grids = torch.zeros(n, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool)
+        self._place(np.arange(n))
+        for i in range(n):
+            self._scan(i)
+
+    # -------------------------------------------------------------- MuJoCo calls
+    def _place(self, envs) -> None:
+        """Write slot positions of ``envs`` into their models."""
+        for i in envs:
+            self.models[i].geom_pos[self._slot_geoms, :2] = self.obstacles[i]
+
+    def _collides(self, i: int) -> bool:
+        """Pose env ``i`` at ``self.pose[i]``; whether the chassis penetrates an obstacle."""
+        m, d = self.models[i], self.datas[i]
+        d.qpos[:] = self.pose[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        con = d.contact[: d.ncon]
+        touches = (con.geom[:, 0] == self._chassis) | (con.geom[:, 1] == self._chassis)
+        return bool(np.any(touches & (con.dist < 0)))
+
+    def _scan(self, i: int) -> None:
+        """Rangefinders of env ``i`` at ``self.pose[i]`` into ``self.lidar[i]``."""
+        m, d = self.models[i], self.datas[i]
+        d.qpos[:] = self.pose[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_sensorPos(m, d)
+        ranges = d.sensordata[self._range_adr]
+        self.lidar[i] = np.where(ranges < 0, self.sim.max_range, np.minimum(ranges, self.sim.max_range))
+
+    # ------------------------------------------------------------------ episode
+    def _outputs(self, reward=None) -> dict[str, torch.Tensor]:
+        terminated = self.success | self.collision
+        goal = rules.goal_observation(self.pose, np)
+        f32 = lambda a: torch.as_tensor(np.asarray(a, np.float32))  # noqa: E731
+        return dict(
+            lidar=f32(self.lidar), goal=f32(goal), velocity=f32(self.velocity), pose=f32(self.pose),
+            reward=f32(np.zeros(self.num_envs) if reward is None else reward),
+            terminated=torch.as_tensor(terminated),
+            truncated=torch.as_tensor((self.step_count >= self.sim.max_steps) & ~terminated),
+            success=torch.as_tensor(self.success.copy()), collision=torch.as_tensor(self.collision.copy()),
+            progress=f32(np.clip(1.0 - goal[:, 0] / self.start_distance, 0.0, 1.0)),
+            path_length=f32(self.path_length), step_count=torch.as_tensor(self.step_count.copy()),
+        )
+
+    def reset(self, mask: torch.Tensor, grids: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored)."""
+        check_reset_args(mask, grids, self.num_envs, self.num_slots, self.name)
+        envs = np.flatnonzero(mask.numpy())
+        if len(envs):
+            self.obstacles[envs] = mjcf.slot_positions(grids[envs].numpy(), self.num_slots)
+            self.grids[envs] = grids[envs]
+        self.pose[envs] = [*G.START_XY, G.START_YAW]
+        self.velocity[envs] = 0.0
+        self.step_count[envs] = 0
+        self.path_length[envs] = 0.0
+        self.start_distance[envs] = rules.START_GOAL_DISTANCE
+        self.success[envs] = False
+        self.collision[envs] = False
+        self._place(envs)
+        for i in envs:
+            self._scan(i)
+        return self._outputs()
+
+    def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
+        check_action(action, self.num_envs, self.name)
+        # float32 command, exactly what the mjx backend sees, then float64 from here on
+        command = rules.clip_command(action.detach().cpu().numpy().astype(np.float32).astype(np.float64),
+                                     self.sim, np)
+        prev_pose = self.pose.copy()
+        hit = np.zeros(self.num_envs, bool)
+        for _ in range(self.sim.substeps):
+            pose, velocity, odometer = rules.substep(self.pose, self.velocity, self.path_length, command, self.sim, np)
+            moving = ~hit
+            self.pose[moving], self.velocity[moving] = pose[moving], velocity[moving]
+            self.path_length[moving] = odometer[moving]
+            for i in np.flatnonzero(moving):
+                hit[i] = self._collides(i)
+        self.step_count += 1
+        out = rules.episode_step(prev_pose, self.pose, hit, self.step_count, self.start_distance,
+                                 self.sim, self.reward, np)
+        self.success, self.collision = out["success"], hit
+        for i in range(self.num_envs):
+            self._scan(i)
+        return self._outputs(out["reward"])
+
+    # --------------------------------------------------------------- checkpoint
+    def get_state(self) -> dict[str, torch.Tensor]:
+        """Everything needed to continue bit-identically (copies, safe to keep)."""
+        d = {k: torch.as_tensor(np.array(getattr(self, k))) for k in _STATE_DTYPES}
+        d["grids"] = self.grids.clone()
+        return d
+
+    def set_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes)."""
+        missing = [k for k in STATE_KEYS if k not in state]
+        if missing:
+            raise TaskError(f"{self.name}.set_state: missing keys {', '.join(missing)}")
+        for key, dtype in _STATE_DTYPES.items():
+            value = np.array(torch.as_tensor(state[key]).cpu().numpy(), dtype=dtype)
+            if value.shape != getattr(self, key).shape:
+                raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
+                                f"expected {list(getattr(self, key).shape)}")
+            setattr(self, key, value)
+        self.grids = torch.as_tensor(state["grids"]).cpu().to(torch.bool).clone()
+        self._place(range(self.num_envs))

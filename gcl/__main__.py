@@ -1,0 +1,7 @@
+"""``python -m gcl ...`` is the same as the ``gcl`` console script."""
+
+import sys
+
+from gcl.cli import main
+
+sys.exit(main())

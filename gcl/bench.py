@@ -1,0 +1,300 @@
+"""Throughput benchmarks of the BARN environment and of a naive MJX reference.
+
+:func:`bench_env` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API:
+random actions drawn on the env's device from its action spec (no policy), a
+loop of ``env.step_and_maybe_reset`` (``step`` + ``step_mdp`` + auto-reset of
+finished envs).
+
+:func:`bench_reference` times the straightforward way to build the same task in
+MJX: the robot box and the task's cylinders as MJX-native CAPSULE geoms (MJX
+collides and ray-casts capsules, not cylinders), the lidar as 720 MuJoCo
+rangefinder sensors, contacts from MJX's collision driver, one ``mjx.step`` per
+control step (timestep = control_dt, so the reference even checks collisions
+three times less often than the env). Every reference world drives the same
+task. Its per-control-step function (set the body velocity from the action,
+``mjx.step``, read the rangefinders and contacts, reward, done, auto-reset) is
+one ``jax.jit(jax.vmap(...))`` called from a Python loop with random actions
+drawn on the device by ``jax.random``: a jitted loop without the TorchRL
+layer, so the measured ratio is, if anything, in the reference's favour.
+
+Each benchmark runs in a fresh spawned process (``isolate=True``) so compile
+times and peak-memory figures of one do not leak into the other.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import time
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class BenchResult:
+    """One benchmark's figures.
+
+    Attributes:
+        name: what was timed (``env`` or ``reference``).
+        backend: ``mjx`` or ``mujoco``.
+        device: the device it ran on (``cuda:0``, ``cpu`` ...).
+        num_envs: worlds stepped together.
+        steps: timed control steps (after the first, compiling call).
+        setup_s: building the env/model (s).
+        compile_s: the first reset + step, which traces and compiles (s).
+        run_s: the timed steps (s).
+        steps_per_s: env-steps per second, ``num_envs * steps / run_s``.
+        peak_torch_mb: ``torch.cuda.max_memory_allocated`` (MiB), ``None`` off CUDA.
+        peak_jax_mb: JAX device ``peak_bytes_in_use`` (MiB), ``None`` where JAX does not report it.
+    """
+
+    name: str
+    backend: str
+    device: str
+    num_envs: int
+    steps: int
+    setup_s: float
+    compile_s: float
+    run_s: float
+    steps_per_s: float
+    peak_torch_mb: float | None
+    peak_jax_mb: float | None
+
+
+def _jax_peak_mb() -> float | None:
+    try:
+        import jax
+
+        stats = jax.local_devices()[0].memory_stats()
+    except Exception:  # backends without memory stats (CPU) raise or return None
+        return None
+    if not stats or "peak_bytes_in_use" not in stats:
+        return None
+    return stats["peak_bytes_in_use"] / 2**20
+
+
+def _sync(device) -> None:
+    """Wait for all queued torch and JAX work."""
+    import torch
+
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+    if "jax" in __import__("sys").modules:
+        import jax
+
+        for array in jax.live_arrays():
+            array.block_until_ready()
+
+
+def _torch_peak_mb(device) -> float | None:
+    import torch
+
+    if torch.device(device).type != "cuda":
+        return None
+    return torch.cuda.max_memory_allocated(device) / 2**20
+
+
+def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, device=None, seed: int = 0,
+              tasks=None) -> BenchResult:
+    """Time ``BarnNavEnv.step_and_maybe_reset`` with random on-device actions.
+
+    Args:
+        backend: ``mjx`` or ``mujoco``.
+        num_envs: worlds per env.
+        steps: timed control steps.
+        device: torch device (default: the backend's default).
+        seed: env and action seed.
+        tasks: the env's task pool (``None``: default train split).
+    """
+    import torch
+
+    from barn_nav.env import BarnNavEnv
+
+    torch.manual_seed(seed)
+    t0 = time.perf_counter()
+    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed)
+    dev = env.device
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    setup_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    td = env.reset()
+    td.set("action", env.action_spec.rand())
+    _, td = env.step_and_maybe_reset(td)
+    _sync(dev)
+    compile_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        td.set("action", env.action_spec.rand())
+        _, td = env.step_and_maybe_reset(td)
+    _sync(dev)
+    run_s = time.perf_counter() - t0
+    return BenchResult("env", backend, str(dev), num_envs, steps, setup_s, compile_s, run_s,
+                       num_envs * steps / run_s, _torch_peak_mb(dev), _jax_peak_mb())
+
+
+# ----------------------------------------------------------- naive MJX reference
+def reference_mjcf(grid: np.ndarray, sim=None) -> str:
+    """MJCF of one task with capsule obstacles and one rangefinder per lidar beam.
+
+    The robot is a box (the footprint, 0.30 m tall) on slide x / slide y / hinge yaw
+    joints; each cylinder of the scene becomes a vertical capsule of the same radius
+    and 1 m height (MJX's ray caster needs at least one material, hence
+    ``obstacle``); beams are rangefinder sites at the laser mount, their z axes along
+    the beam directions of ``sim``.
+    """
+    from barn_nav import geometry as geo
+    from barn_nav.sim.config import SimConfig
+
+    sim = sim if sim is not None else SimConfig()
+    r = geo.CYLINDER_RADIUS
+    half_len = geo.CYLINDER_HEIGHT / 2 - r
+    obstacles = "\n".join(
+        f'    <geom type="capsule" size="{r} {half_len}" pos="{x:.4f} {y:.4f} {geo.CYLINDER_HEIGHT / 2}" material="obstacle"/>'
+        for x, y in geo.scene_cylinders(grid)
+    )
+    ox, oy, oz = sim.laser_offset
+    sites, sensors = [], []
+    for i, a in enumerate(sim.beam_angles()):
+        sites.append(f'      <site name="beam{i}" pos="{ox} {oy} {oz}" zaxis="{math.cos(a):.6f} {math.sin(a):.6f} 0"/>')
+        sensors.append(f'    <rangefinder site="beam{i}" cutoff="{sim.max_range}"/>')
+    sx, sy = geo.START_XY
+    return f"""<mujoco model="barn_reference">
+  <option timestep="{sim.control_dt}" gravity="0 0 0" integrator="Euler"/>
+  <asset>
+    <material name="obstacle" rgba="0.3 0.3 0.3 1"/>
+  </asset>
+  <worldbody>
+{obstacles}
+    <body name="base" pos="{sx} {sy} 0">
+      <joint name="slide_x" type="slide" axis="1 0 0"/>
+      <joint name="slide_y" type="slide" axis="0 1 0"/>
+      <joint name="yaw" type="hinge" axis="0 0 1"/>
+      <geom type="box" size="{geo.ROBOT_LENGTH / 2} {geo.ROBOT_WIDTH / 2} 0.15" pos="0 0 0.18" mass="17"/>
+{chr(10).join(sites)}
+    </body>
+  </worldbody>
+  <sensor>
+{chr(10).join(sensors)}
+  </sensor>
+</mujoco>
+"""
+
+
+def _reference_step_fn(model, sim, reward):
+    """The jitted, vmapped per-control-step function of the reference and its reset state."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from barn_nav import geometry as geo
+
+    mx = mjx.put_model(model)
+    goal = jnp.array(geo.GOAL_XY)
+    start_dist = float(np.hypot(geo.GOAL_XY[0] - geo.START_XY[0], geo.GOAL_XY[1] - geo.START_XY[1]))
+    d0 = mjx.make_data(mx)
+    d0 = jax.jit(mjx.forward)(mx, d0.replace(qpos=d0.qpos.at[2].set(geo.START_YAW)))
+    low = jnp.array([sim.v_min, -sim.w_max])
+    high = jnp.array([sim.v_max, sim.w_max])
+
+    def step(d, t, action):
+        # qpos = (x, y) offset from the start along world axes, absolute yaw
+        start = jnp.array(geo.START_XY)
+        prev = jnp.linalg.norm(goal - start - d.qpos[:2])
+        v, w = action[0], action[1]
+        yaw = d.qpos[2]
+        d = mjx.step(mx, d.replace(qvel=jnp.stack([v * jnp.cos(yaw), v * jnp.sin(yaw), w])))
+        dist = jnp.linalg.norm(goal - start - d.qpos[:2])
+        lidar = jnp.where(d.sensordata < 0, sim.max_range, d.sensordata)
+        collided = jnp.any(d._impl.contact.dist < 0)
+        success = dist < geo.GOAL_RADIUS
+        t = t + 1
+        done = collided | success | (t >= sim.max_steps)
+        r = (reward.progress * (prev - dist) + reward.time
+             + reward.collision * collided + reward.success * success)
+        d = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), d0, d)
+        t = jnp.where(done, 0, t)
+        obs = (lidar, jnp.stack([dist, 1.0 - dist / start_dist]), r, done)
+        return d, t, obs
+
+    batched = jax.jit(jax.vmap(step))
+
+    def rand_actions(key, n):
+        return jax.random.uniform(key, (n, 2), minval=low, maxval=high)
+
+    return batched, d0, jax.jit(rand_actions, static_argnums=1)
+
+
+def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, tasks=None) -> BenchResult:
+    """Time the naive MJX reference (see the module docstring) on the pool's first task."""
+    import jax
+    import mujoco
+
+    from barn_nav.env import task_tensor
+    from barn_nav.sim.config import RewardConfig, SimConfig
+
+    sim, reward = SimConfig(), RewardConfig()
+    t0 = time.perf_counter()
+    grid = task_tensor(tasks)[0].numpy()
+    model = mujoco.MjModel.from_xml_string(reference_mjcf(grid, sim))
+    step, d0, rand_actions = _reference_step_fn(model, sim, reward)
+    data = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x, (num_envs, *x.shape)), d0)
+    t = jax.numpy.zeros(num_envs, dtype=jax.numpy.int32)
+    key = jax.random.PRNGKey(seed)
+    setup_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    key, sub = jax.random.split(key)
+    data, t, obs = step(data, t, rand_actions(sub, num_envs))
+    jax.block_until_ready(obs)
+    compile_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        key, sub = jax.random.split(key)
+        data, t, obs = step(data, t, rand_actions(sub, num_envs))
+    jax.block_until_ready((data, obs))
+    run_s = time.perf_counter() - t0
+    device = str(jax.local_devices()[0])
+    return BenchResult("reference", "mjx", device, num_envs, steps, setup_s, compile_s, run_s,
+                       num_envs * steps / run_s, None, _jax_peak_mb())
+
+
+# ---------------------------------------------------------------- running both
+def _call(name: str, kwargs: dict) -> dict:
+    fn = {"env": bench_env, "reference": bench_reference}[name]
+    return dataclasses.asdict(fn(**kwargs))
+
+
+def run_isolated(name: str, **kwargs) -> BenchResult:
+    """Run benchmark ``name`` (``env`` / ``reference``) in a fresh spawned process."""
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        return BenchResult(**pool.apply(_call, (name, kwargs)))
+
+
+def format_table(results: list[BenchResult]) -> str:
+    """A plain-text table of benchmark results, one row each.
+
+    The last column is the first row's steps/s over this row's: how many times faster the
+    env (first row) is than the reference.
+    """
+    header = ["bench", "backend", "device", "num_envs", "steps", "env-steps/s", "compile s", "setup s",
+              "torch MiB", "jax MiB", "first / this"]
+
+    def mb(x):
+        return "-" if x is None else f"{x:.0f}"
+
+    rows = [header]
+    base = results[0].steps_per_s if results else 1.0
+    for r in results:
+        rows.append([r.name, r.backend, r.device, str(r.num_envs), str(r.steps), f"{r.steps_per_s:,.0f}" if r.steps_per_s >= 100 else f"{r.steps_per_s:.2f}",
+                     f"{r.compile_s:.2f}", f"{r.setup_s:.2f}", mb(r.peak_torch_mb), mb(r.peak_jax_mb),
+                     f"{base / r.steps_per_s:.2f}x"])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    lines = ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

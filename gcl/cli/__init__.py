@@ -1,0 +1,47 @@
+"""The ``gcl`` command line: ``gcl <command> ...``.
+
+Each command lives in its own module ``gcl.cli.<command>`` exposing
+``main(argv: list[str]) -> int``. ``train`` is a Hydra app (overrides as
+``key=value``); the others use argparse. Errors that come from bad input
+(:class:`barn_nav.TaskError`, :class:`gcl.errors.UserError`) print one line
+``gcl: error: ...`` and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS = {
+    "maps": "build, import, export, show and summarise BARN task sets",
+    "train": "train a student (Hydra overrides: method=, preset=, env=, seed=, logger= ...)",
+    "eval": "evaluate a run or checkpoint on a split of the task set",
+    "vae": "train the task VAE",
+    "bench": "measure environment throughput",
+    "render": "draw a scene or animate a rollout",
+}
+
+
+def _usage() -> str:
+    lines = ["usage: gcl <command> [args...]", "", "commands:"]
+    lines += [f"  {name:<7} {text}" for name, text in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in {"-h", "--help"}:
+        print(_usage())
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        print(f"gcl: error: unknown command {cmd!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    from gcl.errors import run_guarded
+
+    module = importlib.import_module(f"gcl.cli.{cmd}")
+    return run_guarded(module.main, rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

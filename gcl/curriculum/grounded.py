@@ -1,0 +1,245 @@
+"""Curricula for BARN built from a method config: Base RL, Manual CL, CLUTR, GCL and its ablations.
+
+:func:`build_curriculum` is the trainer's factory. The method node
+(``configs/method/<name>.yaml``) has these keys (all optional except ``name``;
+the defaults are :class:`MethodConfig`'s):
+
+``sampler``
+    ``uniform`` (Base RL), ``ordered`` (Manual CL) or ``teacher`` (CLUTR, GCL).
+``antagonist``
+    run an antagonist beside the student (regret needs it).
+``epsilon``
+    grounding probability: a slot's new task is a real training task with this
+    probability, else the teacher's decode (teacher sampler only).
+``regret``
+    ``flexible`` (the paper) or ``paired``.
+``episodes_per_task``
+    episodes each agent of a slot plays before the slot's task is scored.
+``ordered``
+    Manual CL window: ``start_fraction``, ``end_fraction`` of the
+    path-length-sorted training tasks.
+``vae``
+    ``checkpoint`` (path; relative paths are tried from the working directory,
+    then from the project root), ``repair_tries``, ``repair_sigma``.
+``teacher``
+    :class:`gcl.teacher.TeacherConfig` fields (``history``, ``state``,
+    ``task_in_state``, ``perf_in_state``, ``ppo`` ...).
+``log``
+    ``path_length_sample``: tasks given per iteration whose shortest path is
+    measured for the difficulty log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from barn_nav.geometry import WALL_ROWS
+from barn_nav.maps import TaskError, TaskSet
+from gcl.curriculum.samplers import (EpsilonMixtureSampler, OrderedTaskSampler, TaskSampler,
+                                     TeacherTaskSampler, UniformTaskSampler)
+from gcl.curriculum.transform import CurriculumTransform
+from gcl.errors import UserError
+from gcl.regret import REGRET_KINDS
+from gcl.teacher import Teacher, TeacherConfig
+from gcl.vae import DecodeConfig, TaskDecoder, TaskVAE
+
+SAMPLERS = ("uniform", "ordered", "teacher")
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodConfig:
+    """A curriculum method (see the module docstring for the meaning of each key)."""
+
+    name: str = "base_rl"
+    sampler: str = "uniform"
+    antagonist: bool = False
+    epsilon: float = 0.0
+    regret: str = "flexible"
+    episodes_per_task: int = 1
+    ordered: dict = dataclasses.field(default_factory=lambda: {"start_fraction": 0.2, "end_fraction": 1.0})
+    vae: dict = dataclasses.field(default_factory=lambda: {"checkpoint": "assets/vae_real.pt",
+                                                           "repair_tries": 8, "repair_sigma": 0.5})
+    teacher: dict = dataclasses.field(default_factory=dict)
+    log: dict = dataclasses.field(default_factory=lambda: {"path_length_sample": 64})
+
+    @classmethod
+    def from_node(cls, node) -> "MethodConfig":
+        """From a Hydra/OmegaConf node or a dict; unknown keys and bad values raise :class:`UserError`."""
+        try:
+            from omegaconf import DictConfig, OmegaConf
+
+            if isinstance(node, DictConfig):
+                node = OmegaConf.to_container(node, resolve=True)
+        except ImportError:  # pragma: no cover - omegaconf is a dependency
+            pass
+        cfg = dict(node or {})
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(cfg) - set(fields))
+        if unknown:
+            raise UserError(f"method {cfg.get('name', '?')}: unknown keys {', '.join(unknown)}")
+        for key in ("ordered", "vae", "log"):  # merge partial sub-dicts over the defaults
+            if key in cfg:
+                cfg[key] = {**fields[key].default_factory(), **dict(cfg[key] or {})}
+        out = cls(**cfg)
+        if out.sampler not in SAMPLERS:
+            raise UserError(f"method {out.name}: sampler {out.sampler!r} is not one of {', '.join(SAMPLERS)}")
+        if out.regret not in REGRET_KINDS:
+            raise UserError(f"method {out.name}: regret {out.regret!r} is not one of {', '.join(REGRET_KINDS)}")
+        if not 0.0 <= out.epsilon <= 1.0:
+            raise UserError(f"method {out.name}: epsilon must be in [0, 1], got {out.epsilon}")
+        if out.sampler == "teacher" and not out.antagonist:
+            raise UserError(f"method {out.name}: the teacher's reward is regret, which needs antagonist: true")
+        return out
+
+
+def resolve_path(path: str | Path) -> Path:
+    """An absolute path, a path relative to the working directory, or else one relative to the project root."""
+    path = Path(path).expanduser()
+    if path.is_absolute() or path.exists():
+        return path
+    return PROJECT_ROOT / path
+
+
+def interior_density(grids: torch.Tensor) -> torch.Tensor:
+    """Obstacle fraction of the cells off the wall rows, per grid: ``[B, 30, 30]`` -> ``[B]``."""
+    return grids[..., WALL_ROWS[0] + 1 : WALL_ROWS[1], :].float().mean((-1, -2))
+
+
+class Curriculum:
+    """A method's task curriculum, as the trainer uses it.
+
+    Attributes:
+        name: the method's name.
+        uses_antagonist: the trainer runs ``2 * num_slots`` envs, ``[0, M)`` student and
+            ``[M, 2M)`` antagonist; env ``i`` and ``i + M`` play slot ``i``'s task.
+        transform: the :class:`CurriculumTransform` to append to the env.
+        sampler: where the tasks come from.
+        decoder: the VAE decoder G (teacher methods) or None.
+    """
+
+    def __init__(self, name: str, transform: CurriculumTransform, sampler: TaskSampler,
+                 decoder: TaskDecoder | None = None, path_length_sample: int = 64):
+        self.name = name
+        self.transform = transform
+        self.sampler = sampler
+        self.decoder = decoder
+        self.uses_antagonist = transform.agents_per_slot == 2
+        self.path_length_sample = path_length_sample
+        self.progress = 0.0
+        self._repairs_seen = (0, 0, 0)
+
+    @property
+    def num_envs(self) -> int:
+        return self.transform.num_envs
+
+    def set_progress(self, fraction: float) -> None:
+        """Training progress in ``[0, 1]`` (Manual CL's window follows it)."""
+        self.progress = min(max(float(fraction), 0.0), 1.0)
+        self.sampler.set_progress(self.progress)
+
+    def update(self) -> dict[str, float]:
+        """Once per collector iteration: the teacher's PPO update and the curriculum's scalars."""
+        logs = dict(self.sampler.update())
+        outcomes, given = self.transform.pop_log()
+        if outcomes is not None:
+            logs["curriculum/tasks_finished"] = float(outcomes.batch_size[0])
+            logs["curriculum/student_return"] = float(outcomes["student", "return_mean"].mean())
+            if self.uses_antagonist:
+                logs["curriculum/antagonist_return"] = float(outcomes["antagonist", "return_mean"].mean())
+                logs["curriculum/regret"] = float(outcomes["regret"].mean())
+        if given is not None:
+            logs["curriculum/tasks_given"] = float(given.batch_size[0])
+            logs["curriculum/fraction_real"] = float(given["is_real"].float().mean())
+            logs["curriculum/task_density"] = float(interior_density(given["task"]).mean())
+            logs["curriculum/task_path_length"] = self._mean_path_length(given["task"])
+        if isinstance(self.sampler, OrderedTaskSampler):
+            logs["curriculum/window_fraction"] = self.sampler.window() / len(self.sampler.order)
+        if self.decoder is not None:
+            now = (self.decoder.num_decoded, self.decoder.num_resampled, self.decoder.num_fallback)
+            delta = [a - b for a, b in zip(now, self._repairs_seen)]
+            self._repairs_seen = now
+            logs["curriculum/decoded"] = float(delta[0])
+            logs["curriculum/decode_resampled"] = float(delta[1])
+            logs["curriculum/decode_fallback"] = float(delta[2])
+        return logs
+
+    def _mean_path_length(self, tasks: torch.Tensor) -> float:
+        from barn_nav.maps.paths import shortest_paths
+
+        lengths, _ = shortest_paths(tasks[: self.path_length_sample].numpy())
+        lengths = lengths[np.isfinite(lengths)]
+        return float(lengths.mean()) if lengths.size else float("nan")
+
+    def snapshot(self, k: int) -> torch.Tensor:
+        """``k`` tasks being played now, ``[k, 30, 30]`` bool: slots ``0, 1, ...`` (cycling).
+
+        Before the first reset the slots are filled by the sampler first.
+        """
+        if not self.transform.started:
+            self.transform._assign(torch.arange(self.transform.num_slots))
+        return self.transform.slot_task[torch.arange(k) % self.transform.num_slots].clone()
+
+    def state_dict(self) -> dict:
+        return {"name": self.name, "progress": self.progress, "sampler": self.sampler.state_dict(),
+                "transform": self.transform.curriculum_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("name") != self.name:
+            raise UserError(f"curriculum state is for method {state.get('name')!r}, not {self.name!r}")
+        self.set_progress(state["progress"])
+        self.sampler.load_state_dict(state["sampler"])
+        self.transform.load_curriculum_state(state["transform"])
+
+
+def _difficulty(real_tasks: TaskSet) -> np.ndarray:
+    """Shortest path length (m) of every task, computed where the task set lacks it."""
+    lengths = np.asarray(real_tasks.path_length, dtype=np.float64).copy()
+    missing = np.isnan(lengths)
+    if missing.any():
+        from barn_nav.maps.paths import shortest_paths
+
+        lengths[missing] = shortest_paths(real_tasks.grids[missing])[0]
+    if not np.isfinite(lengths).all():
+        bad = int(np.flatnonzero(~np.isfinite(lengths))[0])
+        raise TaskError(f"training task {real_tasks.names[bad]} has no route from start to goal")
+    return lengths
+
+
+def build_curriculum(method_cfg, real_tasks: TaskSet, num_slots: int, device=None, seed: int = 0) -> Curriculum:
+    """The curriculum of a method config (``configs/method/<name>.yaml``) over ``real_tasks``.
+
+    Args:
+        method_cfg: the Hydra ``method`` node (or a dict); see the module docstring.
+        real_tasks: the real training tasks (e.g. ``default_taskset().subset("train")``).
+        num_slots: M, task slots; the env batch is ``M`` (no antagonist) or ``2 M``.
+        device: where the teacher's networks live.
+        seed: seeds every random draw of the curriculum.
+    """
+    cfg = MethodConfig.from_node(method_cfg)
+    if len(real_tasks) == 0:
+        raise TaskError("the real task set is empty")
+    tasks = torch.from_numpy(np.asarray(real_tasks.grids, dtype=bool))
+    decoder = None
+    if cfg.sampler == "uniform":
+        sampler: TaskSampler = UniformTaskSampler(tasks, seed=seed)
+    elif cfg.sampler == "ordered":
+        sampler = OrderedTaskSampler(tasks, torch.from_numpy(_difficulty(real_tasks)), seed=seed, **cfg.ordered)
+    else:
+        vae_cfg = dict(cfg.vae)
+        vae, train_grids, _ = TaskVAE.load(resolve_path(vae_cfg.pop("checkpoint")))
+        decoder = TaskDecoder(vae, train_grids, DecodeConfig(**vae_cfg),
+                              generator=torch.Generator().manual_seed(seed + 3))
+        teacher = Teacher(vae.latent_dim, num_slots, TeacherConfig.from_dict(cfg.teacher), device=device,
+                          seed=seed + 2)
+        sampler = TeacherTaskSampler(teacher, decoder)
+        if cfg.epsilon > 0:
+            sampler = EpsilonMixtureSampler(UniformTaskSampler(tasks, seed=seed), sampler, cfg.epsilon,
+                                            seed=seed + 1)
+    transform = CurriculumTransform(sampler, num_slots, agents_per_slot=2 if cfg.antagonist else 1,
+                                    regret=cfg.regret, episodes_per_task=cfg.episodes_per_task)
+    return Curriculum(cfg.name, transform, sampler, decoder, cfg.log["path_length_sample"])

@@ -1,0 +1,265 @@
+"""Evaluation of a navigation policy over every map of a split (the paper's test metrics).
+
+One env per (map, episode); each env is given its map through the reset
+``task`` key, all envs step together under the policy (deterministic actions
+for trained policies) until every env has finished its first episode. The
+finished episodes' outcomes give:
+
+=================== ========================================================
+key                 meaning
+=================== ========================================================
+``success_rate``    Task Success (%): episodes reaching the goal without collision
+``progress``        Navigation Progress (%): mean fraction of start-goal distance covered
+``avg_steps``       Avg. Steps over successful episodes (NaN when none succeeded)
+``avg_reward``      Avg. Reward: mean episode return
+``avg_speed``       Avg. Speed (m/s): mean of ``path_length / (steps * control_dt)``
+``barn_score``      BARN challenge metric: mean of
+                    ``success * T_opt / clip(T, 2 T_opt, 8 T_opt)``, with
+                    ``T_opt = task path length / 2 m/s`` and ``T = steps * control_dt``
+``collision_rate``  % of episodes that ended in a collision
+``timeout_rate``    % of episodes that hit the time limit
+=================== ========================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from barn_nav.maps import TaskError, TaskSet
+
+#: BARN challenge reference speed (m/s) of ``T_opt``
+BARN_OPTIMAL_SPEED = 2.0
+#: BARN metric clip of the traversal time, in multiples of ``T_opt``
+BARN_TIME_CLIP = (2.0, 8.0)
+
+SPLITS = ("train", "val", "test")
+
+#: metric keys in table order, with their display names
+METRIC_NAMES: dict[str, str] = {
+    "success_rate": "Task Success (%)",
+    "progress": "Navigation Progress (%)",
+    "avg_steps": "Avg. Steps",
+    "avg_reward": "Avg. Reward",
+    "avg_speed": "Avg. Speed (m/s)",
+    "barn_score": "BARN score",
+    "collision_rate": "Collision (%)",
+    "timeout_rate": "Timeout (%)",
+}
+
+
+# ----------------------------------------------------------------- task splits
+def task_splits(taskset: TaskSet, val_fraction: float, val_seed: int) -> dict[str, TaskSet]:
+    """``{"train", "val", "test"}`` of a task set.
+
+    ``val`` is a fixed ``val_fraction`` of the train split, chosen by ``val_seed``
+    (independent of the run seed, so every run validates on the same maps);
+    ``train`` is the rest. ``test`` is the task set's test split, never trained on.
+    """
+    train_idx = taskset.split_indices("train")
+    test_idx = taskset.split_indices("test")
+    if len(train_idx) == 0:
+        raise TaskError("the task set has no train split")
+    if not 0.0 <= val_fraction < 1.0:
+        raise TaskError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    n_val = int(round(val_fraction * len(train_idx)))
+    perm = np.random.default_rng(val_seed).permutation(len(train_idx))
+    val_idx = np.sort(train_idx[perm[:n_val]])
+    keep_idx = np.sort(train_idx[perm[n_val:]])
+    return {"train": taskset[keep_idx], "val": taskset[val_idx], "test": taskset[test_idx]}
+
+
+def load_taskset(path: str | None) -> TaskSet:
+    """The task set of a run: a ``.npz`` file, or the package default when ``path`` is ``None``."""
+    if path is None:
+        from barn_nav.maps.dataset import default_taskset
+
+        return default_taskset()
+    return TaskSet.load(path)
+
+
+# ---------------------------------------------------------------- environment
+def make_base_env(env_cfg: Mapping[str, Any], num_envs: int, tasks, seed: int):
+    """A :class:`barn_nav.env.BarnNavEnv` from the ``env`` config group.
+
+    Args:
+        env_cfg: ``backend``, ``device`` (``null``: the backend default), ``sim`` and
+            ``reward`` (overrides of ``SimConfig``/``RewardConfig``), ``check_actions``.
+        num_envs: batch size.
+        tasks: task pool of envs reset without a task.
+        seed: env seed (task draws and backend).
+    """
+    from barn_nav.env import BarnNavEnv
+    from barn_nav.sim.config import RewardConfig, SimConfig
+
+    return BarnNavEnv(
+        num_envs=num_envs,
+        backend=str(env_cfg["backend"]),
+        device=env_cfg.get("device"),
+        tasks=tasks,
+        sim=SimConfig.from_dict(env_cfg.get("sim")),
+        reward=RewardConfig.from_dict(env_cfg.get("reward")),
+        seed=seed,
+        check_actions=bool(env_cfg.get("check_actions", True)),
+    )
+
+
+# -------------------------------------------------------------------- metrics
+def barn_score(success: torch.Tensor, steps: torch.Tensor, optimal_length: torch.Tensor,
+               control_dt: float) -> torch.Tensor:
+    """Per-episode BARN metric ``success * T_opt / clip(T, 2 T_opt, 8 T_opt)``, ``[E]`` in [0, 0.5].
+
+    Args:
+        success: ``[E]`` bool.
+        steps: ``[E]`` control steps of each episode.
+        optimal_length: ``[E]`` the task's shortest path length (m); ``T_opt`` = length / 2 m/s.
+        control_dt: seconds per control step.
+    """
+    t_opt = optimal_length.double() / BARN_OPTIMAL_SPEED
+    t = steps.double() * control_dt
+    lo, hi = BARN_TIME_CLIP
+    score = t_opt / torch.minimum(torch.maximum(t, lo * t_opt), hi * t_opt)
+    return torch.where(success.bool(), score, torch.zeros_like(score))
+
+
+def summarize(outcomes: Mapping[str, torch.Tensor], control_dt: float) -> dict[str, float]:
+    """The metrics table (module docstring) from per-episode outcomes.
+
+    Args:
+        outcomes: ``[E]`` tensors ``success``, ``collision``, ``truncated`` (bool),
+            ``progress`` (fraction), ``steps`` (int), ``reward`` (return),
+            ``path_length`` (m driven) and ``optimal_length`` (task shortest path, m).
+        control_dt: seconds per control step.
+    """
+    success = outcomes["success"].bool()
+    steps = outcomes["steps"].double()
+    duration = (steps * control_dt).clamp_min(control_dt)
+    speed = outcomes["path_length"].double() / duration
+    return {
+        "episodes": int(success.numel()),
+        "success_rate": 100.0 * success.double().mean().item(),
+        "progress": 100.0 * outcomes["progress"].double().mean().item(),
+        "avg_steps": steps[success].mean().item() if success.any() else math.nan,
+        "avg_reward": outcomes["reward"].double().mean().item(),
+        "avg_speed": speed.mean().item(),
+        "barn_score": barn_score(success, outcomes["steps"], outcomes["optimal_length"], control_dt).mean().item(),
+        "collision_rate": 100.0 * outcomes["collision"].double().mean().item(),
+        "timeout_rate": 100.0 * outcomes["truncated"].double().mean().item(),
+    }
+
+
+# ---------------------------------------------------------------- evaluation
+@dataclasses.dataclass
+class EvalResult:
+    """Summary metrics plus the per-episode outcomes they came from."""
+
+    split: str
+    policy: str
+    episodes_per_map: int
+    summary: dict[str, float]
+    episodes: dict[str, list]
+
+    def to_json(self) -> str:
+        clean = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in self.summary.items()}
+        return json.dumps(
+            {"split": self.split, "policy": self.policy, "episodes_per_map": self.episodes_per_map,
+             "summary": clean, "episodes": self.episodes},
+            indent=2,
+        )
+
+    def to_markdown(self) -> str:
+        head = f"Evaluation on split `{self.split}` ({self.summary['episodes']} episodes, " \
+               f"{self.episodes_per_map} per map), policy `{self.policy}`\n\n"
+        rows = ["| Metric | Value |", "|---|---:|"]
+        rows += [f"| {name} | {self.summary[key]:.2f} |" for key, name in METRIC_NAMES.items()]
+        return head + "\n".join(rows) + "\n"
+
+    def save(self, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
+        """Write ``<stem>.json`` and ``<stem>.md`` into ``out_dir``."""
+        from gcl.runs import write_text_atomic
+
+        out_dir = Path(out_dir)
+        return (write_text_atomic(out_dir / f"{stem}.json", self.to_json() + "\n"),
+                write_text_atomic(out_dir / f"{stem}.md", self.to_markdown()))
+
+
+@torch.no_grad()
+def run_first_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], grids: torch.Tensor,
+                       max_steps: int) -> dict[str, torch.Tensor]:
+    """Step every env of ``env`` from a reset on ``grids`` until each has finished once.
+
+    Args:
+        env: a BarnNavEnv (or a TransformedEnv over one) with ``num_envs == len(grids)``.
+        policy: maps a tensordict of observations to one with ``action``.
+        grids: ``[E, 30, 30]`` bool, env i's task.
+        max_steps: safety bound on the loop (the env's time limit ends episodes first).
+
+    Returns:
+        ``[E]`` CPU tensors ``success``, ``collision``, ``truncated``, ``progress``,
+        ``steps``, ``reward``, ``path_length`` of each env's first episode.
+    """
+    n = grids.shape[0]
+    dev = env.device
+    td = env.reset(TensorDict({"task": grids.to(dev)}, batch_size=env.batch_size, device=dev))
+    finished = torch.zeros(n, dtype=torch.bool, device=dev)
+    ret = torch.zeros(n, dtype=torch.float64, device=dev)
+    out = {k: torch.zeros(n, dtype=torch.bool, device=dev) for k in ("success", "collision", "truncated")}
+    out.update(progress=torch.zeros(n, device=dev), path_length=torch.zeros(n, device=dev),
+               steps=torch.zeros(n, dtype=torch.int64, device=dev))
+    for _ in range(max_steps + 1):
+        td = env.step(policy(td))
+        nxt = td["next"]
+        live = ~finished
+        ret += torch.where(live, nxt["reward"].reshape(n).double(), 0.0)
+        done = nxt["done"].reshape(n) & live
+        if done.any():
+            for key, src in (("success", "success"), ("collision", "collision"), ("truncated", "truncated"),
+                             ("progress", "progress"), ("path_length", "path_length"), ("steps", "step_count")):
+                out[key] = torch.where(done, nxt[src].reshape(n).to(out[key].dtype), out[key])
+            finished |= done
+        if bool(finished.all()):
+            break
+        td = step_mdp(td)
+    if not bool(finished.all()):
+        raise RuntimeError(f"{int((~finished).sum())} evaluation episodes did not end within {max_steps} steps")
+    out["reward"] = ret.float()
+    return {k: v.cpu() for k, v in out.items()}
+
+
+def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str = "test",
+             policy_name: str = "student") -> EvalResult:
+    """Evaluate ``policy`` over every map of ``tasks``, ``episodes_per_map`` envs per map.
+
+    Args:
+        policy: a TorchRL policy (actor module); run under
+            ``ExplorationType.DETERMINISTIC`` (the TanhNormal's mode-like deterministic sample).
+        env: an env with ``len(tasks) * episodes_per_map`` envs and ``env.sim``
+            (see :func:`make_base_env`); env ``m * episodes_per_map + k`` plays map ``m``.
+        tasks: the maps (their ``path_length`` gives the BARN metric's ``T_opt``).
+        episodes_per_map: episodes per map (they differ only through a stochastic policy).
+        split, policy_name: labels stored in the result.
+    """
+    if len(tasks) == 0:
+        raise TaskError(f"split {split!r} has no maps to evaluate on")
+    if not np.isfinite(tasks.path_length).all():
+        raise TaskError(f"split {split!r}: some maps have no finite path_length (BARN metric needs it)")
+    n = len(tasks) * episodes_per_map
+    if env.batch_size != torch.Size([n]):
+        raise ValueError(f"evaluation env has batch size {list(env.batch_size)}, expected [{n}]")
+    base = getattr(env, "base_env", env)
+    grids = torch.as_tensor(tasks.grids).repeat_interleave(episodes_per_map, 0)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.random.fork_rng(devices=[]):
+        outcomes = run_first_episodes(env, policy, grids, base.sim.max_steps)
+    outcomes["optimal_length"] = torch.as_tensor(tasks.path_length).repeat_interleave(episodes_per_map, 0)
+    summary = summarize(outcomes, base.sim.control_dt)
+    names = np.repeat(np.asarray(tasks.names), episodes_per_map).tolist()
+    episodes = {"map": names, **{k: v.tolist() for k, v in outcomes.items()}}
+    return EvalResult(split, policy_name, episodes_per_map, summary, episodes)

@@ -1,0 +1,130 @@
+"""Metrics logging: a CSV file always, W&B (offline by default) through TorchRL's logger.
+
+``metrics.csv`` has one row per training iteration with the columns
+``iteration``, ``frames`` and then every scalar logged at that iteration
+(a column first seen later rewrites the header; missing values are empty).
+It is resume-aware: :meth:`MetricsCSV.truncate` drops rows past the
+checkpoint's iteration, so a resumed run's file equals an uninterrupted one's.
+
+W&B goes through :class:`torchrl.record.loggers.WandbLogger`. ``wandb`` is
+imported only when the wandb logger is selected; if it is not installed the
+run continues with CSV only and a warning.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import math
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Mapping
+
+from gcl.runs import write_text_atomic
+
+
+class MetricsCSV:
+    """A wide CSV of per-iteration scalars, keyed by ``iteration``."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.rows: list[dict[str, Any]] = []
+        self.columns: list[str] = ["iteration", "frames"]
+        if self.path.is_file():
+            with self.path.open(newline="") as fh:
+                reader = csv.DictReader(fh)
+                self.columns = list(reader.fieldnames or self.columns)
+                self.rows = [dict(r) for r in reader]
+
+    def truncate(self, iteration: int) -> None:
+        """Forget every row with ``iteration`` greater than ``iteration`` (and rewrite the file)."""
+        self.rows = [r for r in self.rows if int(r["iteration"]) <= iteration]
+        self._rewrite()
+
+    def log(self, iteration: int, frames: int, scalars: Mapping[str, float]) -> None:
+        row = {"iteration": int(iteration), "frames": int(frames)}
+        row.update({k: _fmt(v) for k, v in scalars.items()})
+        new = [k for k in row if k not in self.columns]
+        self.rows.append(row)
+        if new:
+            self.columns += new
+            self._rewrite()
+        else:
+            with self.path.open("a", newline="") as fh:
+                csv.DictWriter(fh, self.columns).writerow(row)
+
+    def _rewrite(self) -> None:
+        from io import StringIO
+
+        buf = StringIO()
+        writer = csv.DictWriter(buf, self.columns)
+        writer.writeheader()
+        writer.writerows(self.rows)
+        write_text_atomic(self.path, buf.getvalue())
+
+
+def _fmt(value) -> str:
+    value = float(value)
+    return "nan" if math.isnan(value) else repr(value)
+
+
+class RunLogger:
+    """CSV + optional W&B for one run.
+
+    Args:
+        run_root: the run directory (``metrics.csv`` and ``wandb/`` go there).
+        cfg: the ``logger`` config: ``backend`` (``csv`` or ``wandb``), and for wandb
+            ``project``, ``entity``, ``mode`` (``offline``/``online``), ``group``.
+        exp_name: the run's name (its directory name).
+        wandb_id: the W&B run id to continue (resume), or ``None`` for a new run.
+    """
+
+    def __init__(self, run_root: str | os.PathLike, cfg: Mapping[str, Any], exp_name: str,
+                 wandb_id: str | None = None):
+        self.root = Path(run_root)
+        self.csv = MetricsCSV(self.root / "metrics.csv")
+        self.wandb = None
+        backend = str(cfg.get("backend", "csv"))
+        if backend == "wandb":
+            self.wandb = _make_wandb(self.root, cfg, exp_name, wandb_id)
+
+    @property
+    def wandb_id(self) -> str | None:
+        return None if self.wandb is None else self.wandb.experiment.id
+
+    def log(self, iteration: int, frames: int, scalars: Mapping[str, float]) -> None:
+        """One row of scalars for ``iteration``; W&B gets them at step ``frames``."""
+        self.csv.log(iteration, frames, scalars)
+        if self.wandb is not None:
+            self.wandb.experiment.log({**scalars, "iteration": iteration}, step=int(frames))
+
+    def log_image(self, name: str, path: str | os.PathLike, frames: int) -> None:
+        """A picture already written to ``path`` (PNG); W&B gets it as an image."""
+        if self.wandb is not None:
+            import wandb
+
+            self.wandb.experiment.log({name: wandb.Image(str(path))}, step=int(frames))
+
+    def close(self) -> None:
+        if self.wandb is not None:
+            self.wandb.experiment.finish()
+            self.wandb = None
+
+
+def _make_wandb(root: Path, cfg: Mapping[str, Any], exp_name: str, wandb_id: str | None):
+    if importlib.util.find_spec("wandb") is None:
+        warnings.warn("logger=wandb but the wandb package is not installed; logging to metrics.csv only",
+                      stacklevel=3)
+        return None
+    from torchrl.record.loggers import WandbLogger
+
+    mode = str(cfg.get("mode", "offline"))
+    save_dir = root / "wandb"
+    save_dir.mkdir(parents=True, exist_ok=True)
+    kwargs = {k: cfg[k] for k in ("entity", "group") if cfg.get(k)}
+    return WandbLogger(
+        exp_name=exp_name, offline=mode == "offline", save_dir=str(save_dir), id=wandb_id,
+        project=str(cfg.get("project", "gcl")), log_env_packages=False,
+        resume="allow" if wandb_id else None, **kwargs,
+    )

@@ -1,0 +1,198 @@
+"""PPO learner: TorchRL's ClipPPOLoss + GAE + Adam over shuffled minibatch epochs.
+
+:class:`PPOAgent` owns an actor/critic pair and updates it from one collected
+batch at a time, in the manner of TorchRL's ``sota-implementations/ppo``:
+per epoch, advantages are recomputed with the current critic, the batch is
+flattened and cut into shuffled minibatches, and each minibatch takes one
+clipped-gradient Adam step on ``loss_objective + loss_critic + loss_entropy``.
+
+The same class trains the student, the antagonist and (with its own config)
+the GCL teacher.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from gcl.errors import UserError
+
+#: loss terms summed into the optimised loss (ClipPPOLoss output keys)
+LOSS_KEYS: tuple[str, ...] = ("loss_objective", "loss_critic", "loss_entropy")
+
+
+class TrainingDiverged(RuntimeError):
+    """A PPO loss or gradient became non-finite; the parameters were not updated with it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters (defaults: the paper's student; teacher uses lr 1e-4, epochs 10).
+
+    Attributes:
+        lr: Adam learning rate.
+        epochs: passes over each collected batch.
+        minibatch_size: transitions per gradient step (the batch is flattened over env x time;
+            a batch smaller than this is one minibatch).
+        gamma: discount factor.
+        gae_lambda: GAE lambda.
+        clip_epsilon: PPO ratio clip.
+        entropy_coeff: weight of the entropy bonus.
+        critic_coeff: weight of the value loss.
+        loss_critic_type: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+        normalize_advantage: standardise advantages within each minibatch.
+        max_grad_norm: global gradient-norm clip.
+        anneal_lr: decay the learning rate linearly to 0 over training (``set_progress``).
+    """
+
+    lr: float = 3e-4
+    epochs: int = 5
+    minibatch_size: int = 1024
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 1e-3
+    critic_coeff: float = 0.5
+    loss_critic_type: str = "l2"
+    normalize_advantage: bool = True
+    max_grad_norm: float = 1.0
+    anneal_lr: bool = False
+
+    @classmethod
+    def from_dict(cls, cfg) -> "PPOConfig":
+        """Build from a mapping (e.g. an OmegaConf node); unknown keys raise :class:`UserError`."""
+        cfg = dict(cfg or {})
+        unknown = sorted(set(cfg) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise UserError(f"ppo config: unknown keys {', '.join(unknown)}")
+        return cls(**cfg)
+
+
+class PPOAgent:
+    """An actor-critic pair and the machinery that trains it with PPO.
+
+    Args:
+        actor: a probabilistic actor writing ``action`` and ``action_log_prob``
+            (e.g. from :func:`gcl.models.make_agent_modules`).
+        critic: a value operator writing ``state_value``.
+        cfg: a :class:`PPOConfig` or a mapping of its fields.
+        seed: seed of the minibatch shuffling generator (saved in :meth:`state_dict`).
+        name: a label used in error messages (``student``, ``antagonist``, ``teacher``).
+    """
+
+    def __init__(self, actor, critic, cfg=None, seed: int = 0, name: str = "agent"):
+        self.cfg = cfg if isinstance(cfg, PPOConfig) else PPOConfig.from_dict(cfg)
+        self.name = name
+        self.actor, self.critic = actor, critic
+        self.advantage = GAE(
+            gamma=self.cfg.gamma, lmbda=self.cfg.gae_lambda, value_network=critic, average_gae=False
+        )
+        self.loss = ClipPPOLoss(
+            actor, critic,
+            clip_epsilon=self.cfg.clip_epsilon,
+            entropy_bonus=self.cfg.entropy_coeff > 0,
+            entropy_coeff=self.cfg.entropy_coeff,
+            critic_coeff=self.cfg.critic_coeff,
+            loss_critic_type=self.cfg.loss_critic_type,
+            normalize_advantage=self.cfg.normalize_advantage,
+        )
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=self.cfg.lr, eps=1e-5)
+        self._shuffle = torch.Generator()
+        self._shuffle.manual_seed(int(seed))
+        self.updates = 0
+
+    # ------------------------------------------------------------------ train
+    def set_progress(self, fraction: float) -> None:
+        """Tell the agent how far training is (``[0, 1]``); anneals the learning rate if configured."""
+        if self.cfg.anneal_lr:
+            lr = self.cfg.lr * max(0.0, 1.0 - float(fraction))
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """Run ``epochs`` PPO epochs on one collected batch and return mean training scalars.
+
+        Args:
+            batch: a collector batch ``[N, T]`` (env x time, time last) holding the
+                observation keys, ``action``, ``action_log_prob``, and ``next`` with
+                ``reward``, ``done``, ``terminated`` and the next observation.
+
+        Returns:
+            ``loss_objective``, ``loss_critic``, ``loss_entropy``, ``entropy``,
+            ``clip_fraction``, ``kl_approx``, ``grad_norm``, ``advantage_std``,
+            ``value_mean``, ``lr`` (means over every minibatch step).
+
+        Raises:
+            TrainingDiverged: a loss or gradient norm is NaN/inf. The failing step
+                is not applied.
+        """
+        totals: dict[str, float] = {}
+        steps = 0
+        numel = batch.numel()
+        mb = min(self.cfg.minibatch_size, numel)
+        num_mb = max(1, numel // mb)
+        for epoch in range(self.cfg.epochs):
+            with torch.no_grad():
+                self.advantage(batch)
+            flat = batch.reshape(-1)
+            order = torch.randperm(numel, generator=self._shuffle).to(flat.device)
+            for i in range(num_mb):
+                sub = flat[order[i * mb : (i + 1) * mb]]
+                out = self.loss(sub)
+                loss = sum(out[key] for key in LOSS_KEYS if key in out.keys())
+                if not torch.isfinite(loss):
+                    raise TrainingDiverged(
+                        f"{self.name}: PPO loss is {loss.item()} at update {self.updates}, epoch {epoch}, "
+                        f"minibatch {i} ({', '.join(f'{k}={out[k].item():.4g}' for k in LOSS_KEYS if k in out.keys())})"
+                    )
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.max_grad_norm)
+                if not torch.isfinite(grad_norm):
+                    raise TrainingDiverged(
+                        f"{self.name}: gradient norm is {grad_norm.item()} at update {self.updates}, "
+                        f"epoch {epoch}, minibatch {i}"
+                    )
+                self.optimizer.step()
+                scalars = {key: out[key].detach() for key in (*LOSS_KEYS, "entropy", "clip_fraction", "kl_approx")
+                           if key in out.keys()}
+                scalars["grad_norm"] = grad_norm.detach()
+                for key, value in scalars.items():
+                    totals[key] = totals.get(key, 0.0) + float(value)
+                steps += 1
+        self.updates += 1
+        result = {key: value / steps for key, value in totals.items()}
+        result["advantage_std"] = float(batch["advantage"].std())
+        result["value_mean"] = float(batch["state_value"].mean())
+        result["lr"] = float(self.optimizer.param_groups[0]["lr"])
+        if not all(math.isfinite(v) for v in result.values()):
+            bad = [k for k, v in result.items() if not math.isfinite(v)]
+            raise TrainingDiverged(f"{self.name}: non-finite training scalars {', '.join(bad)} at update {self.updates}")
+        return result
+
+    # ------------------------------------------------------------- checkpoint
+    def state_dict(self) -> dict:
+        """Network weights, optimiser state, shuffle RNG and update counter."""
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "shuffle_rng": self._shuffle.get_state(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict, strict: bool = True) -> None:
+        self.actor.load_state_dict(state["actor"], strict=strict)
+        self.critic.load_state_dict(state["critic"], strict=strict)
+        # torch's Optimizer.load_state_dict keeps the given moment tensors (no copy): copy them so
+        # that two agents loaded from one state do not share (and co-update) Adam's moments
+        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
+        self._shuffle.set_state(state["shuffle_rng"])
+        self.updates = int(state["updates"])

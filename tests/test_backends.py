@@ -1,0 +1,251 @@
+"""The two simulation backends agree (mjx on CPU JAX vs the MuJoCo C engine), and checkpoint exactly."""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from barn_nav import geometry as G
+from barn_nav.maps import TaskError
+from barn_nav.sim import make_backend
+from barn_nav.mjcf import compile_slot_scene
+from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.lidar import ray_circle_ranges, ray_circle_ranges_np
+from barn_nav.sim.mjx_backend import MjxBackend, MjxSim
+from barn_nav.sim.mujoco_backend import MujocoBackend
+
+N = 4
+STEPS = 50
+
+
+def walls_only() -> np.ndarray:
+    grid = np.zeros((30, 30), bool)
+    grid[list(G.WALL_ROWS)] = True
+    return grid
+
+
+def hand_made_tasks() -> torch.Tensor:
+    """0: open field (drive straight to the goal); 1: a full barrier row at y = 5.925 (collide);
+    2: random clutter with a clear lane; 3: staggered posts."""
+    open_field = walls_only()
+    barrier = walls_only()
+    barrier[:, 5] = True
+    clutter = walls_only() | (np.random.default_rng(0).random((30, 30)) < 0.12)
+    clutter[10:20, :] = False
+    clutter[list(G.WALL_ROWS)] = True
+    posts = walls_only()
+    posts[2:28:5, 3::6] = True
+    return torch.as_tensor(np.stack([open_field, barrier, clutter, posts]))
+
+
+def default_tasks() -> torch.Tensor | None:
+    if importlib.util.find_spec("barn_nav.maps.dataset") is None:
+        return None
+    from barn_nav.maps.dataset import default_taskset
+
+    return torch.as_tensor(default_taskset().grids[:N])
+
+
+@pytest.fixture(scope="module")
+def backends():
+    return MjxBackend(N, device="cpu"), MujocoBackend(N)
+
+
+def straight_then_random(seed: int) -> torch.Tensor:
+    """Actions ``[STEPS, N, 2]``: envs 0/1 drive straight at full speed; 2/3 wander."""
+    rng = np.random.default_rng(seed)
+    actions = np.zeros((STEPS, N, 2), np.float32)
+    actions[:, :2] = (2.0, 0.0)
+    actions[:, 2:] = rng.uniform((-0.5, -1.5), (2.0, 1.5), (STEPS, 2, 2))
+    return torch.as_tensor(actions)
+
+
+def yaw_gap(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(a - b + torch.pi, 2 * torch.pi) - torch.pi
+
+
+def run_both(backends, grids, actions):
+    jx, mj = backends
+    mask = torch.ones(N, dtype=torch.bool)
+    outs = [(jx.reset(mask, grids), mj.reset(mask, grids))]
+    for action in actions:
+        outs.append((jx.step(action), mj.step(action)))
+    return outs
+
+
+def tangent_gap(pose: torch.Tensor, grid: torch.Tensor, beam: int) -> float:
+    """How close (m) beam ``beam`` at ``pose`` passes to grazing any cylinder of ``grid``."""
+    pose = pose.double().numpy()
+    sim = SimConfig()
+    heading = pose[2] + sim.beam_angles()[beam]
+    ox, oy, _ = sim.laser_offset
+    origin = pose[:2] + [ox * np.cos(pose[2]) - oy * np.sin(pose[2]), ox * np.sin(pose[2]) + oy * np.cos(pose[2])]
+    rel = G.scene_cylinders(grid.numpy()) - origin
+    perp = rel[:, 0] * np.sin(heading) - rel[:, 1] * np.cos(heading)
+    return float(np.abs(np.abs(perp) - G.CYLINDER_RADIUS).min())
+
+
+def assert_parity(outs, grids):
+    first_done = {}
+    for t, (a, b) in enumerate(outs):
+        assert set(a) == set(b)
+        for key in a:
+            assert a[key].shape == b[key].shape and a[key].dtype == b[key].dtype, key
+        for flag in ("collision", "success", "terminated", "truncated"):
+            assert torch.equal(a[flag], b[flag]), (t, flag, a[flag], b[flag])
+        torch.testing.assert_close(a["step_count"], b["step_count"])
+        live = ~torch.tensor([i in first_done for i in range(N)])
+        xy_gap = (a["pose"][:, :2] - b["pose"][:, :2]).abs().max(-1).values
+        assert (xy_gap[live] < 1e-2).all(), (t, xy_gap)
+        assert (yaw_gap(a["pose"][:, 2], b["pose"][:, 2]).abs()[live] < 1e-3).all()
+        off = ((a["lidar"] - b["lidar"]).abs() >= 1e-3) & live[:, None]
+        for i, j in torch.nonzero(off).tolist():  # float32 vs float64 may disagree only at a tangent
+            assert tangent_gap(b["pose"][i], grids[i], j) < 1e-5, (t, i, j, a["lidar"][i, j], b["lidar"][i, j])
+        assert off.sum() <= 2, (t, off.sum())
+        torch.testing.assert_close(a["reward"][live], b["reward"][live], atol=1e-4, rtol=0)
+        torch.testing.assert_close(a["progress"][live], b["progress"][live], atol=1e-5, rtol=0)
+        torch.testing.assert_close(a["path_length"][live], b["path_length"][live], atol=1e-4, rtol=0)
+        for i in torch.nonzero(a["terminated"]).flatten().tolist():
+            first_done.setdefault(i, t)
+    return first_done
+
+
+def test_parity_hand_made_tasks(backends):
+    outs = run_both(backends, hand_made_tasks(), straight_then_random(0))
+    done = assert_parity(outs, hand_made_tasks())
+    last_a, _ = outs[-1]
+    # the designed episodes: env 0 reaches the goal, env 1 hits the barrier
+    success_step = next(t for t, (a, _) in enumerate(outs) if a["success"][0])
+    collision_step = next(t for t, (a, _) in enumerate(outs) if a["collision"][1])
+    assert done[0] == success_step and done[1] == collision_step
+    assert 25 <= success_step <= 40 and 5 <= collision_step <= 20
+    a, b = outs[success_step]
+    assert a["reward"][0] > 10 and a["goal"][0, 0] < G.GOAL_RADIUS
+    a, b = outs[collision_step]
+    assert a["reward"][1] < -9
+    assert (last_a["step_count"] == STEPS).all()
+
+
+def test_parity_default_tasks(backends):
+    grids = default_tasks()
+    if grids is None:
+        pytest.skip("barn_nav.maps.dataset.default_taskset is not available yet")
+    assert_parity(run_both(backends, grids, straight_then_random(1)), grids)
+
+
+def test_partial_reset_keeps_other_envs(backends):
+    for backend in backends:
+        grids = hand_made_tasks()
+        backend.reset(torch.ones(N, dtype=torch.bool), grids)
+        for _ in range(3):
+            before = backend.step(torch.full((N, 2), 1.0))
+        mask = torch.tensor([False, True, False, False])
+        out = backend.reset(mask, grids.flip(0))
+        assert out["step_count"].tolist() == [3, 0, 3, 3]
+        torch.testing.assert_close(out["pose"][1], torch.tensor([*G.START_XY, G.START_YAW]))
+        torch.testing.assert_close(out["pose"][[0, 2, 3]], before["pose"][[0, 2, 3]])
+        assert torch.equal(backend.get_state()["grids"][1], grids.flip(0)[1])
+        assert torch.equal(backend.get_state()["grids"][0], grids[0])
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_checkpoint_resume_is_bit_identical(backends, which):
+    backend = backends[which]
+    backend.reset(torch.ones(N, dtype=torch.bool), hand_made_tasks())
+    actions = straight_then_random(2)
+    for action in actions[:5]:
+        backend.step(action)
+    saved = backend.get_state()
+    first = [backend.step(action) for action in actions[5:10]]
+    backend.reset(torch.ones(N, dtype=torch.bool), hand_made_tasks().flip(0))  # scramble
+    backend.set_state(saved)
+    second = [backend.step(action) for action in actions[5:10]]
+    for a, b in zip(first, second):
+        for key in a:
+            assert torch.equal(a[key], b[key]), key
+
+
+def test_mjx_rollout_equals_steps(backends):
+    jx = backends[0]
+    actions = straight_then_random(3)[:12]
+    mask = torch.ones(N, dtype=torch.bool)
+    jx.reset(mask, hand_made_tasks())
+    stepped = [jx.step(a) for a in actions]
+    jx.reset(mask, hand_made_tasks())
+    rolled = jx.rollout(actions)
+    for t, out in enumerate(stepped):
+        for key in out:
+            torch.testing.assert_close(rolled[key][t], out[key], atol=1e-5, rtol=0)
+
+
+def test_mjx_rollout_auto_reset(backends):
+    jx = backends[0]
+    jx.reset(torch.ones(N, dtype=torch.bool), hand_made_tasks())
+    out = jx.rollout(torch.tensor([[2.0, 0.0]]).expand(30, N, 2).contiguous(), auto_reset=True)
+    hit = int(torch.nonzero(out["collision"][:, 1]).flatten()[0])
+    assert out["step_count"][hit, 1] == hit + 1 and out["step_count"][hit + 1, 1] == 1  # restarted
+    assert not out["collision"][hit + 1, 1]
+    torch.testing.assert_close(out["path_length"][hit + 1, 1], out["path_length"][0, 1])
+
+
+def test_mjx_kinematics_laser_pose_equals_closed_form():
+    """``SimConfig.mjx_kinematics`` (laser pose from mjx.kinematics) matches the closed form."""
+    import mujoco
+
+    sim = SimConfig(num_beams=16, max_interior_obstacles=40)  # small model: fast to compile
+    mj_model = mujoco.MjModel.from_xml_string(compile_slot_scene(sim=sim))
+    closed, kinematic = (MjxSim(s, RewardConfig(), mj_model) for s in (sim, replace(sim, mjx_kinematics=True)))
+    rng = np.random.default_rng(6)
+    pose = jnp.asarray(np.stack([rng.uniform(-4, 0, 8), rng.uniform(0, 13, 8), rng.uniform(-3.1, 3.1, 8)], -1),
+                       jnp.float32)
+    for a, b in zip(closed.laser_pose(pose), jax.jit(kinematic.laser_pose)(pose)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(closed.scene.beam_angles), sim.beam_angles(), atol=1e-6)
+
+
+def test_jax_lidar_variants_equal_numpy_twin():
+    rng = np.random.default_rng(5)
+    origin = rng.uniform(-1, 1, (3, 2))
+    yaw = rng.uniform(-np.pi, np.pi, 3)
+    centres = rng.uniform(-4, 4, (3, 70, 2))
+    centres[:, 50:] = 100.0 + np.arange(20)[:, None]  # parked tail
+    centres[0, 0] = origin[0] + [0.01, 0.0]  # laser inside a cylinder reads its far wall
+    angles = np.linspace(-2.0, 2.0, 33)
+    want = ray_circle_ranges_np(origin, yaw, centres, angles, 0.3, 5.0)
+    assert np.isclose(want[0], 0.3 + 0.01 * np.cos(yaw[0] + angles), atol=0.011).all()
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    for chunk, num_valid in [(0, None), (16, None), (16, 50), (7, 50)]:
+        got = ray_circle_ranges(f32(origin), f32(yaw), f32(centres), f32(angles), 0.3, 5.0,
+                                chunk=chunk, num_valid=num_valid)
+        np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
+
+
+def test_bad_input(backends):
+    mask = torch.ones(N, dtype=torch.bool)
+    good = hand_made_tasks()
+    for backend in backends:
+        with pytest.raises(TaskError, match=r"grids must be a bool tensor of shape \[4, 30, 30\]"):
+            backend.reset(mask, good[:, :29])
+        with pytest.raises(TaskError, match="grids must be a bool tensor"):
+            backend.reset(mask, good.float())
+        with pytest.raises(TaskError, match="mask must be a bool tensor"):
+            backend.reset(mask[:3], good)
+        crowded = good.clone()
+        crowded[2, 1:29] = True
+        with pytest.raises(TaskError, match="task 2 has 840 occupied interior cells.*sim.max_interior_obstacles"):
+            backend.reset(mask, crowded)
+        backend.reset(torch.tensor([True, True, False, True]), crowded)  # rows outside the mask are ignored
+        with pytest.raises(TaskError, match=r"action must be a float tensor of shape \[4, 2\]"):
+            backend.step(torch.zeros(N, 3))
+        with pytest.raises(TaskError, match="set_state: missing keys"):
+            backend.set_state({"pose": torch.zeros(N, 3)})
+    with pytest.raises(TaskError, match="unknown simulation backend 'bullet'"):
+        make_backend("bullet", 2)
+    with pytest.raises(TaskError, match="CPU only"):
+        MujocoBackend(1, device="meta")

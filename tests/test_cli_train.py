@@ -1,0 +1,104 @@
+"""``gcl train`` end to end: bad input exits 2 with one line, SIGTERM checkpoints, the smoke preset learns."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from barn_nav.maps.generator import generate_taskset
+from barn_nav.maps.paths import shortest_paths
+from gcl.cli import main as gcl_main
+
+TINY = [
+    "preset=smoke", "env.num_envs=2", "env.sim.time_limit_s=3", "trainer.frames_per_env=12",
+    "trainer.eval_interval=0", "trainer.checkpoint_interval=0", "trainer.progress_bar=false",
+    "trainer.torch_threads=1", "ppo.minibatch_size=12", "ppo.epochs=1", "model.conv_channels=[4]",
+    "model.hidden=[32]",
+]
+
+
+@pytest.fixture(scope="module")
+def taskset_path(tmp_path_factory):
+    ts = generate_taskset(seed=0, n_per_pair=2, with_metrics=False)
+    lengths, paths = shortest_paths(ts.grids)
+    ts = ts.with_paths(paths)
+    ts.path_length = lengths.astype(np.float32)
+    ts.split = np.where(np.arange(len(ts)) % 3 == 2, 1, 0).astype(np.int8)
+    return ts.save(tmp_path_factory.mktemp("tasks") / "tasks.npz")
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("gcl: error: ")
+    return err[0]
+
+
+def test_bad_override_exits_2_with_one_line(capsys):
+    assert gcl_main(["train", "trainer.no_such_key=1"]) == 2
+    assert "trainer.no_such_key" in one_error_line(capsys)
+    assert gcl_main(["train", "method=no_such_method"]) == 2
+    assert "method/no_such_method" in one_error_line(capsys)
+
+
+def test_resume_of_a_bad_run_dir_exits_2(capsys, tmp_path):
+    assert gcl_main(["train", f"resume={tmp_path / 'absent'}"]) == 2
+    assert "no such run directory" in one_error_line(capsys)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.yaml").write_text("seed: 0\n")
+    assert gcl_main(["train", f"resume={tmp_path / 'run'}"]) == 2
+    assert "no checkpoint" in one_error_line(capsys)
+    assert gcl_main(["train", f"resume={tmp_path / 'run'}", "seed=3"]) == 2
+    assert "drop the other overrides (seed=3)" in one_error_line(capsys)
+
+
+def test_existing_run_dir_exits_2(capsys, tmp_path, taskset_path):
+    (tmp_path / "taken").mkdir()
+    assert gcl_main(["train", *TINY, f"env.taskset={taskset_path}", f"run_dir={tmp_path / 'taken'}"]) == 2
+    assert "run directory already exists" in one_error_line(capsys)
+
+
+def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path, taskset_path):
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-c", "import sys; from gcl.cli import main; sys.exit(main())", "train", *TINY, "trainer.iterations=100000",
+           f"env.taskset={taskset_path}", f"run_dir={run_dir}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    metrics = run_dir / "metrics.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if metrics.is_file() and len(metrics.read_text().splitlines()) >= 3:  # header + 2 iterations
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err
+    assert "got SIGTERM" in err and f"gcl train resume={run_dir}" in out
+    state = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
+    rows = metrics.read_text().splitlines()[1:]
+    assert state["iteration"] == len(rows) >= 2
+    assert not (run_dir / "eval").exists()  # an interrupted run is not evaluated
+
+
+@pytest.mark.slow
+def test_smoke_preset_learns_and_beats_a_random_policy(tmp_path, capsys):
+    """The full ``preset=smoke`` run (default task set, final test evaluation) in under 3 minutes."""
+    start = time.monotonic()
+    assert gcl_main(["train", "preset=smoke", f"run_dir={tmp_path / 'run'}", "trainer.progress_bar=false"]) == 0
+    elapsed = time.monotonic() - start
+    trained = json.loads((tmp_path / "run" / "eval" / "test.json").read_text())["summary"]
+    assert gcl_main(["eval", str(tmp_path / "run"), "--policy", "random", "--json"]) == 0
+    random_ = json.loads(capsys.readouterr().out)["summary"]
+    assert trained["episodes"] == random_["episodes"] == 90
+    assert trained["progress"] > random_["progress"], (trained, random_)
+    assert elapsed < 180, elapsed

@@ -1,0 +1,240 @@
+"""BarnNavEnv: specs, resets with tasks, errors, episode outcomes and checkpoints, on both backends."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from barn_nav import geometry as geo
+from barn_nav.env import BarnNavEnv
+from barn_nav.maps import TaskError
+
+N = 3
+BACKENDS = ("mjx", "mujoco")
+
+
+def walls_only() -> np.ndarray:
+    """A task with nothing but the two side walls: the straight drive to the goal is free."""
+    grid = np.zeros((geo.GRID_SIZE, geo.GRID_SIZE), bool)
+    grid[list(geo.WALL_ROWS)] = True
+    return grid
+
+
+def wall_across() -> np.ndarray:
+    """Side walls plus a full row of cylinders across the field at y = 6.675 m: no way through."""
+    grid = walls_only()
+    grid[:, 10] = True
+    return grid
+
+
+def scattered(seed: int) -> np.ndarray:
+    grid = walls_only()
+    grid[1:-1] |= np.random.default_rng(seed).random((geo.GRID_SIZE - 2, geo.GRID_SIZE)) < 0.1
+    return grid
+
+
+POOL = np.stack([walls_only(), wall_across(), scattered(1), scattered(2)])
+EMPTY, WALL = 0, 1
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def env(request):
+    """One env per backend for the whole module (MJX compiles once per env instance)."""
+    return BarnNavEnv(num_envs=N, backend=request.param, device="cpu", tasks=POOL, seed=0)
+
+
+def reset_with(env, tasks: np.ndarray | None = None, mask=None):
+    td = TensorDict({}, batch_size=[env.num_envs])
+    if tasks is not None:
+        td["task"] = torch.as_tensor(tasks)
+    if mask is not None:
+        td["_reset"] = torch.as_tensor(mask).reshape(-1, 1)
+    return env.reset(td)
+
+
+def drive(env, td, action, steps: int):
+    """Step a constant action for ``steps`` control steps; returns the stacked step tensordicts."""
+    out = []
+    td = td.exclude("task")
+    for _ in range(steps):
+        td["action"] = torch.as_tensor(action, dtype=torch.float32).expand(env.num_envs, 2).clone()
+        td = env.step(td)
+        out.append(td.clone())
+        td = step_mdp(td)
+    return torch.stack(out, dim=1)
+
+
+FORWARD = (2.0, 0.0)
+
+
+def test_check_env_specs(env):
+    check_env_specs(env, seed=0)
+    spec = env.observation_spec
+    assert spec["lidar"].shape == (N, env.sim.num_beams)
+    assert spec["step_count"].dtype == torch.int64
+    assert env.action_spec.space.low[0].tolist() == pytest.approx([env.sim.v_min, -env.sim.w_max])
+    assert env.action_spec.space.high[0].tolist() == pytest.approx([env.sim.v_max, env.sim.w_max])
+
+
+def test_reset_with_given_tasks(env):
+    td = reset_with(env, POOL[[EMPTY, WALL, 2]])
+    assert torch.equal(env.current_tasks, torch.as_tensor(POOL[[EMPTY, WALL, 2]]))
+    assert env.current_task_index.tolist() == [-1, -1, -1]
+    start = torch.tensor([*geo.START_XY, geo.START_YAW])
+    torch.testing.assert_close(td["pose"], start.expand(N, 3))
+    assert not td["done"].any()
+    assert (td["lidar"] >= 0).all() and (td["lidar"] <= env.sim.max_range).all()
+
+
+def test_partial_reset_keeps_other_envs(env):
+    td = reset_with(env, POOL[[EMPTY, EMPTY, EMPTY]])
+    td = step_mdp(drive(env, td, FORWARD, 3)[:, -1])
+    moved = td["pose"].clone()
+    assert (moved[:, 1] > geo.START_XY[1] + 0.3).all()
+
+    tasks = np.zeros_like(POOL[:N])
+    tasks[0] = POOL[WALL]
+    td["_reset"] = torch.tensor([[True], [False], [True]])
+    td["task"] = torch.as_tensor(tasks)
+    td = env.reset(td)
+    assert torch.equal(env.current_tasks[0], torch.as_tensor(POOL[WALL]))
+    assert torch.equal(env.current_tasks[1], torch.as_tensor(POOL[EMPTY]))  # untouched
+    assert env.current_task_index[0] == -1 and env.current_task_index[1] == -1
+    assert 0 <= int(env.current_task_index[2]) < len(POOL)  # drawn: no task given for env 2
+    assert torch.equal(env.current_tasks[2], torch.as_tensor(POOL[int(env.current_task_index[2])]))
+    torch.testing.assert_close(td["pose"][0], torch.tensor([*geo.START_XY, geo.START_YAW]))
+    torch.testing.assert_close(td["pose"][1], moved[1])
+    assert td["step_count"][:, 0].tolist() == [0, 3, 0]
+
+
+def test_no_task_given_draws_from_pool_with_seed(env):
+    draws = []
+    for _ in range(2):
+        env.set_seed(123)
+        reset_with(env, np.zeros_like(POOL[:N]))
+        draws.append(env.current_task_index.clone())
+        assert torch.equal(env.current_tasks, torch.as_tensor(POOL)[env.current_task_index])
+    assert torch.equal(draws[0], draws[1])
+    assert ((draws[0] >= 0) & (draws[0] < len(POOL))).all()
+    reset_with(env)  # no "task" key at all: every env draws
+    assert (env.current_task_index >= 0).all()
+
+
+def test_task_for_env_not_reset_is_an_error(env):
+    reset_with(env, POOL[[EMPTY, EMPTY, EMPTY]])
+    tasks = np.zeros_like(POOL[:N])
+    tasks[1] = POOL[WALL]
+    with pytest.raises(ValueError, match="env 1"):
+        reset_with(env, tasks, mask=[True, False, True])
+
+
+@pytest.mark.parametrize(
+    "task, match",
+    [
+        (torch.zeros(N, 30, 29, dtype=torch.bool), "shape"),
+        (torch.zeros(N, 30, 30, dtype=torch.float32), "bool"),
+    ],
+)
+def test_bad_task_raises_task_error(env, task, match):
+    td = TensorDict({"task": task}, batch_size=[N])
+    with pytest.raises(TaskError, match=match):
+        env.reset(td)
+
+
+def test_bad_task_pool_raises_task_error():
+    with pytest.raises(TaskError, match="shape"):
+        BarnNavEnv(1, backend="mujoco", tasks=np.zeros((2, 30, 31), bool))
+    with pytest.raises(TaskError, match="empty"):
+        BarnNavEnv(1, backend="mujoco", tasks=np.zeros((2, 30, 30), bool))
+
+
+def test_action_outside_spec_raises(env):
+    td = reset_with(env, POOL[[EMPTY, EMPTY, EMPTY]])
+    high = env.action_spec.space.high
+    td["action"] = high + 1e-7  # within the tolerance
+    td = step_mdp(env.step(td))
+    bad = high.clone()
+    bad[2, 1] += 0.01
+    td["action"] = bad
+    with pytest.raises(ValueError, match="env 2"):
+        env.step(td)
+    td["action"] = torch.full((N, 2), float("nan"))
+    with pytest.raises(ValueError, match="env 0"):
+        env.step(td)
+
+
+def test_forward_reaches_goal_and_wall_collides(env):
+    td = reset_with(env, POOL[[EMPTY, WALL, EMPTY]])
+    roll = drive(env, td, FORWARD, 40)
+    nxt = roll["next"]
+    done = nxt["done"][..., 0]
+    first = done.int().argmax(1)
+    assert done.any(1).all()
+    at_done = nxt[torch.arange(N), first]
+    # empty field: success on the done step, with the episode's outcome attached
+    for i in (0, 2):
+        assert at_done["success"][i] and not at_done["collision"][i]
+        assert at_done["terminated"][i] and not at_done["truncated"][i]
+        assert at_done["progress"][i] > 0.85
+        distance = geo.GOAL_XY[1] - geo.START_XY[1] - geo.GOAL_RADIUS
+        assert at_done["path_length"][i].item() == pytest.approx(distance, abs=0.35)
+        assert at_done["step_count"][i].item() == first[i].item() + 1
+        assert not nxt["success"][i, : first[i]].any()
+    # wall of cylinders at y = 6.675: collision, no success
+    assert at_done["collision"][1] and not at_done["success"][1]
+    wall_y = geo.FIELD_Y0 + 10 * geo.CELL
+    assert at_done["pose"][1, 1] < wall_y
+    assert at_done["reward"][1] < 0
+
+
+def test_step_and_maybe_reset_restarts_finished_envs(env):
+    td = reset_with(env, POOL[[WALL, WALL, WALL]])
+    for _ in range(30):
+        td["action"] = torch.tensor(FORWARD).expand(N, 2).clone()
+        step, td = env.step_and_maybe_reset(td)
+        if step["next", "done"].any():
+            break
+    assert step["next", "collision"].all()
+    assert (td["step_count"] == 0).all() and not td["done"].any()
+    assert (env.current_task_index >= 0).all()  # auto-reset gives no task: drawn from the pool
+
+
+def test_sim_state_resumes_bit_identically(env):
+    env.set_seed(7)
+    td = reset_with(env, POOL[[2, 3, EMPTY]])
+    gen = torch.Generator().manual_seed(0)
+
+    def actions(k):
+        low, high = env.action_spec.space.low, env.action_spec.space.high
+        return [low + (high - low) * torch.rand(N, 2, generator=gen) for _ in range(k)]
+
+    def run(td, acts):
+        outs = []
+        for a in acts:
+            td["action"] = a
+            step, td = env.step_and_maybe_reset(td)
+            outs.append(step["next"].clone())
+        return torch.stack(outs, 1), td
+
+    _, td = run(td, actions(5))
+    state = env.get_sim_state()
+    saved_td = td.clone()
+    acts = actions(25)
+    first, _ = run(td, acts)
+    first_tasks = env.current_tasks.clone()
+    env.set_sim_state(state)
+    second, _ = run(saved_td, acts)
+    assert (first == second).all()
+    assert torch.equal(first_tasks, env.current_tasks)
+
+
+def test_constructor_errors():
+    with pytest.raises(ValueError, match="backend"):
+        BarnNavEnv(1, backend="gazebo", tasks=POOL)
+    with pytest.raises(ValueError, match="num_envs"):
+        BarnNavEnv(0, backend="mujoco", tasks=POOL)
+    with pytest.raises(ValueError, match="CPU"):
+        BarnNavEnv(1, backend="mujoco", device="cuda", tasks=POOL)

@@ -1,0 +1,121 @@
+"""PPOAgent on the real actor/critic: it learns a one-step task, stops on NaN, and checkpoints exactly."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from gcl.models import make_agent_modules
+from gcl.ppo import PPOAgent, PPOConfig, TrainingDiverged
+
+N = 64
+SMALL = {"conv_channels": [4], "hidden": [32]}
+
+
+class Specs:
+    """The BARN env's spec layout without a simulator: ``[N]`` envs, lidar 720, action (v, w)."""
+
+    action_spec = Bounded(torch.tensor([-1.0, -3.14]).expand(N, 2), torch.tensor([2.0, 3.14]).expand(N, 2),
+                          shape=(N, 2))
+    observation_spec = Composite(lidar=Unbounded(shape=(N, 720)), goal=Unbounded(shape=(N, 2)),
+                                 velocity=Unbounded(shape=(N, 2)), shape=(N,))
+
+
+def observations(gen: torch.Generator) -> TensorDict:
+    return TensorDict({
+        "lidar": torch.rand(N, 720, generator=gen) * 10,
+        "goal": torch.randn(N, 2, generator=gen),
+        "velocity": torch.randn(N, 2, generator=gen),
+    }, [N])
+
+
+def one_step_batch(actor, gen) -> TensorDict:
+    """``[N, 1]`` batch of one-step episodes whose reward is the commanded speed v."""
+    td = observations(gen)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        actor(td)
+    nxt = observations(gen)
+    nxt["reward"] = td["action"][:, :1].clone()
+    nxt["done"] = torch.ones(N, 1, dtype=torch.bool)
+    nxt["terminated"] = nxt["done"].clone()
+    td["next"] = nxt
+    return td.unsqueeze(1)
+
+
+def mean_speed(actor, gen) -> float:
+    td = observations(gen)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        return actor(td)["action"][:, 0].mean().item()
+
+
+def test_actions_stay_inside_the_spec():
+    torch.manual_seed(0)
+    actor, _ = make_agent_modules(SMALL, Specs)
+    td = observations(torch.Generator().manual_seed(1))
+    td["lidar"][0] = 0.0  # touching an obstacle
+    td["goal"][1] = torch.tensor([1e4, 3.0])
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        for _ in range(5):
+            action = actor(td.clone())["action"]
+            assert (action[:, 0] >= -1.0).all() and (action[:, 0] <= 2.0).all()
+            assert (action[:, 1].abs() <= 3.14).all()
+
+
+def test_ppo_learns_to_drive_fast():
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    agent = PPOAgent(actor, critic, PPOConfig(lr=1e-2, epochs=2, minibatch_size=N), seed=0)
+    before = mean_speed(actor, torch.Generator().manual_seed(7))
+    for _ in range(8):
+        stats = agent.update(one_step_batch(actor, gen))
+    after = mean_speed(actor, torch.Generator().manual_seed(7))
+    assert before == pytest.approx(0.5, abs=0.05)  # the middle of [-1, 2] at initialisation
+    assert after > before + 0.5, (before, after)
+    assert set(stats) >= {"loss_objective", "loss_critic", "entropy", "grad_norm", "kl_approx", "lr"}
+
+
+def test_critic_loss_falls_on_a_fixed_batch():
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    batch = one_step_batch(actor, torch.Generator().manual_seed(0))
+    batch["next", "reward"] = 3 * batch["goal"][..., 1:].cos()  # a function of the observation
+    agent = PPOAgent(actor, critic, PPOConfig(lr=3e-3, epochs=1, minibatch_size=N), seed=0)
+    first = agent.update(batch.clone())["loss_critic"]
+    for _ in range(20):
+        last = agent.update(batch.clone())["loss_critic"]
+    assert last < 0.5 * first
+
+
+def test_nan_reward_raises_training_diverged():
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    batch = one_step_batch(actor, torch.Generator().manual_seed(0))
+    batch["next", "reward"][3] = float("nan")
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=N), seed=0, name="student")
+    weights = [p.clone() for p in actor.parameters()]
+    with pytest.raises(TrainingDiverged, match="student: PPO loss is nan"):
+        agent.update(batch)
+    assert all(torch.equal(a, b) for a, b in zip(weights, actor.parameters()))
+
+
+def test_state_dict_round_trip_gives_identical_updates():
+    def build():
+        torch.manual_seed(0)
+        actor, critic = make_agent_modules(SMALL, Specs)
+        return PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=2), seed=3)
+
+    batch = one_step_batch(build().actor, torch.Generator().manual_seed(0))
+    a = build()
+    a.update(batch.clone())
+    b = build()
+    b.load_state_dict(a.state_dict())
+    torch.manual_seed(5)  # the TanhNormal entropy is a Monte-Carlo estimate: same draws for both
+    stats_a = a.update(batch.clone())
+    torch.manual_seed(5)
+    assert stats_a == b.update(batch.clone())
+    for pa, pb in zip(a.actor.parameters(), b.actor.parameters()):
+        assert torch.equal(pa, pb)

@@ -1,0 +1,124 @@
+"""The training loop on the real CPU (mujoco) simulator with tiny sizes: artefacts, exact resume, errors."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from barn_nav.maps.generator import generate_taskset
+from barn_nav.maps.paths import shortest_paths
+from barn_nav.sim.config import RewardConfig, SimConfig
+from gcl.cli.train import compose_config
+from gcl.errors import UserError
+from gcl.trainer import Trainer
+
+TINY = [
+    "preset=smoke", "env.num_envs=2", "env.sim.time_limit_s=3", "trainer.iterations=4", "trainer.frames_per_env=12",
+    "trainer.eval_interval=2", "trainer.eval_max_maps=2", "trainer.checkpoint_interval=2",
+    "trainer.progress_bar=false", "trainer.torch_threads=1", "trainer.snapshot_tasks=2",
+    "ppo.minibatch_size=12", "ppo.epochs=2", "model.conv_channels=[4]", "model.hidden=[32]",
+]
+
+
+@pytest.fixture(scope="module")
+def taskset_path(tmp_path_factory):
+    """24 generated routable maps (16 train, 8 test) with path lengths, as a task file."""
+    ts = generate_taskset(seed=0, n_per_pair=2, with_metrics=False)
+    lengths, paths = shortest_paths(ts.grids)
+    ts = ts.with_paths(paths)
+    ts.path_length = lengths.astype(np.float32)
+    ts.split = np.where(np.arange(len(ts)) % 3 == 2, 1, 0).astype(np.int8)
+    return ts.save(tmp_path_factory.mktemp("tasks") / "tasks.npz")
+
+
+def tiny_cfg(taskset_path, *overrides):
+    return compose_config([*TINY, f"env.taskset={taskset_path}", *overrides])
+
+
+def read_metrics(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def run(cfg, until=None):
+    trainer = Trainer(cfg)
+    try:
+        scalars = trainer.train(until)
+    finally:
+        trainer.close()
+    return trainer, scalars
+
+
+def test_env_config_spells_out_the_simulator_defaults():
+    env = compose_config(["preset=smoke"]).env
+    as_yaml = lambda cfg: {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}
+    assert OmegaConf.to_container(env.sim) == as_yaml(SimConfig())
+    assert OmegaConf.to_container(env.reward) == as_yaml(RewardConfig())
+
+
+def test_tiny_run_writes_its_artefacts(taskset_path, tmp_path):
+    trainer, scalars = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}"))
+    root = tmp_path / "run"
+    rows = read_metrics(root / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
+    assert [int(r["frames"]) for r in rows] == [24, 48, 72, 96]
+    assert rows[1]["val/success_rate"] != "" and rows[0]["val/success_rate"] == ""
+    for key in ("student/loss_objective", "student/entropy", "perf/env_steps_per_s", "curriculum/tasks_given"):
+        assert np.isfinite(float(rows[-1][key])), key
+    test = json.loads((root / "eval" / "test.json").read_text())
+    assert test["summary"]["episodes"] == 8 and test["split"] == "test"
+    assert scalars["test/episodes"] == 8
+    assert (root / "eval" / "test.md").read_text().startswith("Evaluation on split `test`")
+    assert sorted(p.name for p in (root / "media").iterdir()) == [
+        "tasks_025.png", "tasks_050.png", "tasks_075.png", "tasks_100.png"]
+    assert OmegaConf.load(root / "config.yaml").trainer.iterations == 4
+    assert "commit" in json.loads((root / "meta.json").read_text())["git"]
+    state = torch.load(root / "checkpoints" / "last.pt", weights_only=False)
+    assert state["iteration"] == 4 and state["frames"] == 96
+
+
+def test_stopped_and_resumed_run_matches_an_uninterrupted_one(taskset_path, tmp_path):
+    straight, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'a'}"))
+    first, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'b'}"), until=2)
+    assert first.iteration == 2 and not (tmp_path / "b" / "eval").exists()
+    resumed, _ = run(compose_config([f"resume={tmp_path / 'b'}"]))
+    assert resumed.iteration == 4
+
+    def comparable(root):
+        return [{k: v for k, v in row.items() if not k.startswith("perf/")}
+                for row in read_metrics(root / "metrics.csv")]
+
+    assert comparable(tmp_path / "a") == comparable(tmp_path / "b")
+    eval_a = json.loads((tmp_path / "a" / "eval" / "test.json").read_text())
+    eval_b = json.loads((tmp_path / "b" / "eval" / "test.json").read_text())
+    assert eval_a == eval_b
+    for pa, pb in zip(straight.student.actor.parameters(), resumed.student.actor.parameters()):
+        assert torch.equal(pa, pb)
+
+
+def test_existing_run_dir_is_an_error(taskset_path, tmp_path):
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(UserError, match="run directory already exists"):
+        Trainer(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'taken'}"))
+
+
+def test_resume_without_checkpoint_is_an_error(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.yaml").write_text("seed: 0\n")
+    with pytest.raises(UserError, match="no checkpoint"):
+        Trainer(compose_config([f"resume={tmp_path / 'run'}"]))
+    with pytest.raises(UserError, match="no such run directory"):
+        Trainer(compose_config([f"resume={tmp_path / 'absent'}"]))
+
+
+def test_nan_reward_stops_with_a_clear_error_and_keeps_the_checkpoint(taskset_path, tmp_path):
+    cfg = tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "env.reward.time=nan")
+    with pytest.raises(UserError, match=r"student: PPO loss is nan .* no checkpoint had been saved yet"):
+        run(cfg)
+    assert not (tmp_path / "run" / "checkpoints" / "last.pt").exists()  # nothing good to keep yet
