@@ -64,14 +64,14 @@ def test_split_is_stratified_210_90(default):
 @pytest.mark.parametrize("sizes, total", [
     ([25] * 12, 210),  # every share is 17.5: six pairs get 17, six get 18
     ([33, 33, 33, 32, 31, 31, 23, 26, 29, 10, 10, 9], 210),  # rounded shares add up to 209
-    ([5, 5, 5], 10),  # 3.5 each -> 4 each = 12, two pairs give one back
+    ([5, 5, 5], 11),  # 3.5 each -> 4 each = 12 against round_half_up(10.5) = 11: one gives back
     ([1, 1, 1, 1], 3),  # 0.7 each -> 1 each = 4, one pair gives one back
     ([3, 3], 4),  # 2.1 each -> 2 each
 ])
 def test_train_counts_are_exact_and_within_one_of_share(sizes, total):
     sizes = np.array(sizes)
     counts = train_counts(sizes, np.random.default_rng(0))
-    assert counts.sum() == total == round(0.7 * sizes.sum())
+    assert counts.sum() == total == np.floor(0.7 * sizes.sum() + 0.5)
     assert np.all(counts >= np.floor(0.7 * sizes)) and np.all(counts <= np.ceil(0.7 * sizes))
     again = train_counts(sizes, np.random.default_rng(0))
     np.testing.assert_array_equal(counts, again)

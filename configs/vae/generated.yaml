@@ -22,3 +22,5 @@ eval:
   num_prior: 512
   seed: 0
 out: assets/vae_generated.pt
+# torch.set_num_threads for training (1 is fastest for this small net on a shared CPU); null: torch default
+torch_threads: 1

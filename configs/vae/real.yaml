@@ -17,3 +17,5 @@ eval:
   num_prior: 512        # prior samples for the density / path-length check
   seed: 0
 out: assets/vae_real.pt
+# torch.set_num_threads for training (1 is fastest for this small net on a shared CPU); null: torch default
+torch_threads: 1

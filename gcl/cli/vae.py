@@ -79,6 +79,8 @@ def _train(args) -> int:
     from gcl.vae import TaskDecoder, TaskVAE, VAEConfig, VAETrainConfig, evaluate_vae, train_vae
 
     cfg = load_config(args.config, args.overrides)
+    if cfg.torch_threads is not None:
+        torch.set_num_threads(int(cfg.torch_threads))
     model_cfg = VAEConfig(latent_dim=int(cfg.model.latent_dim), channels=tuple(cfg.model.channels))
     train_cfg = VAETrainConfig(**OmegaConf.to_container(cfg.train))
     grids = training_grids(cfg.data)

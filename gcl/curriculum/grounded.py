@@ -180,8 +180,7 @@ class Curriculum:
 
         Before the first reset the slots are filled by the sampler first.
         """
-        if not self.transform.started:
-            self.transform._assign(torch.arange(self.transform.num_slots))
+        self.transform.start()
         return self.transform.slot_task[torch.arange(k) % self.transform.num_slots].clone()
 
     def state_dict(self) -> dict:

@@ -83,7 +83,13 @@ class CurriculumTransform(Transform):
         return self.slot_sample is not None
 
     def env_slot(self, env: torch.Tensor) -> torch.Tensor:
+        """Slot of each env index (``env % M``)."""
         return env % self.num_slots
+
+    def start(self) -> None:
+        """Draw every slot's first task (done by the first reset; a no-op once started)."""
+        if not self.started:
+            self._assign(torch.arange(self.num_slots))
 
     def _assign(self, slots: torch.Tensor) -> None:
         """Draw new tasks for ``slots [k]`` and reset their statistics."""
@@ -138,8 +144,7 @@ class CurriculumTransform(Transform):
         reset = tensordict.get("_reset", None)
         reset = (torch.ones(self.num_envs, dtype=torch.bool) if reset is None
                  else reset.reshape(self.num_envs, -1).any(-1).cpu())
-        if not self.started:
-            self._assign(torch.arange(self.num_slots))
+        self.start()
         envs = reset.nonzero().squeeze(-1)
         slots = self.env_slot(envs)
         task = torch.zeros((self.num_envs, *self.task_shape), dtype=self.task_dtype)

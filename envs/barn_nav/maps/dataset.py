@@ -25,6 +25,8 @@ DEFAULT_SEED: int = 0
 DEFAULT_DESIGN: str = "equal_draws"
 #: maps in the default set (12 pairs x 25 maps on average)
 DEFAULT_SIZE: int = 300
+#: tolerance of the half-up rounding of train shares (0.7 * 25 must round like 17.5)
+_ROUND_EPS: float = 1e-9
 #: the shipped default set (repository ``assets/``)
 DEFAULT_TASKSET_PATH: Path = Path(__file__).resolve().parents[3] / "assets" / "barn_default.npz"
 
@@ -38,8 +40,8 @@ def train_counts(sizes: np.ndarray, rng: np.random.Generator, train_fraction: fl
     group thus ends with ``floor`` or ``ceil`` of its share.
     """
     share = sizes * train_fraction
-    counts = np.floor(share + 0.5).astype(int)
-    excess = int(counts.sum()) - int(np.floor(train_fraction * sizes.sum() + 0.5))
+    counts = np.floor(share + 0.5 + _ROUND_EPS).astype(int)
+    excess = int(counts.sum()) - int(np.floor(train_fraction * sizes.sum() + 0.5 + _ROUND_EPS))
     residual = (counts - share) * np.sign(excess)  # > 0: rounded in the direction to undo
     order = rng.permutation(len(sizes))
     order = order[np.argsort(-residual[order], kind="stable")][: abs(excess)]
