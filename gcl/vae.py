@@ -7,7 +7,8 @@ The VAE is built from TensorDict modules so its parts compose with TorchRL::
     decoder   z [B, D]                     -> logits [B, 30, 30]  (occupancy log-odds)
 
 ``D = latent_dim`` (32 in the paper). :class:`TaskDecoder` is the paper's
-``G: Z -> A^T``: it thresholds the decoder's occupancy, forces the wall rows
+``G: Z -> A^T``: it thresholds the decoder's occupancy (at the checkpoint's
+``threshold``, calibrated after training, see :func:`calibrate_threshold`), forces the wall rows
 ``r = 0`` and ``r = 29``, and checks that the robot has a route from start to
 goal (:func:`barn_nav.maps.paths.has_route`). A decode with no route is
 *repaired*: the latent is resampled around ``z`` (``z + repair_sigma * N(0, I)``,
@@ -322,7 +323,7 @@ class VAETrainConfig:
         seed: seeds weights, batching and augmentation.
     """
 
-    epochs: int = 600
+    epochs: int = 250
     batch_size: int = 64
     lr: float = 1e-3
     beta: float = 1.0
@@ -359,6 +360,24 @@ def train_vae(grids: np.ndarray, model_cfg: VAEConfig = VAEConfig(),
         if log_every and (epoch + 1) % log_every == 0:
             print(f"epoch {epoch + 1}: " + " ".join(f"{k}={v:.2f}" for k, v in sums.items()), flush=True)
     return vae.eval(), history
+
+
+@torch.no_grad()
+def calibrate_threshold(vae: TaskVAE, target_density: float, num_samples: int = 1024, seed: int = 0) -> float:
+    """Set ``vae.threshold`` so decodes of prior samples have ``target_density`` obstacles off the walls.
+
+    A VAE's decoded occupancy is blurred where the latent leaves a cell
+    uncertain, so a fixed 0.5 threshold under-fills prior samples; the quantile
+    of the prior's cell probabilities at ``1 - target_density`` restores the
+    training tasks' mean density. Returns the new threshold.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    z = torch.randn(num_samples, vae.latent_dim, generator=gen).to(vae.threshold.device)
+    td = TensorDict({"z": z}, batch_size=[num_samples])
+    probs = torch.sigmoid(vae.decoder(td)["logits"])[..., WALL_ROWS[0] + 1 : WALL_ROWS[1], :]
+    threshold = float(torch.quantile(probs.flatten().double(), 1.0 - float(target_density)))
+    vae.threshold.fill_(threshold)
+    return threshold
 
 
 def obstacle_iou(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from gcl.curriculum import (CurriculumTransform, EpsilonMixtureSampler, OrderedTaskSampler, TeacherTaskSampler,
+from gcl.curriculum import (CurriculumTransform, EpsilonMixtureSampler, OrderedTaskSampler,
                             UniformTaskSampler, build_curriculum)
 from gcl.errors import UserError
 

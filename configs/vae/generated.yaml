@@ -12,12 +12,15 @@ model:
   latent_dim: 32
   channels: [32, 64, 64]
 train:
-  epochs: 200
+  epochs: 150
   batch_size: 64
   lr: 1.0e-3
   beta: 1.0
   augment: true
   seed: 0
+# match the mean obstacle density of prior decodes to the training tasks' (gcl.vae.calibrate_threshold);
+# false keeps the 0.5 threshold
+calibrate_threshold: true
 eval:
   num_prior: 512
   seed: 0

@@ -7,12 +7,15 @@ model:
   latent_dim: 32        # paper Table I
   channels: [32, 64, 64]
 train:
-  epochs: 600
+  epochs: 250
   batch_size: 64
   lr: 1.0e-3
   beta: 1.0
   augment: true         # mirror r -> 29 - r, flip c -> 29 - c (both keep start/goal valid)
   seed: 0
+# match the mean obstacle density of prior decodes to the training tasks' (gcl.vae.calibrate_threshold);
+# false keeps the 0.5 threshold
+calibrate_threshold: true
 eval:
   num_prior: 512        # prior samples for the density / path-length check
   seed: 0

@@ -76,7 +76,9 @@ def training_grids(data) -> np.ndarray:
 def _train(args) -> int:
     from omegaconf import OmegaConf
 
-    from gcl.vae import TaskDecoder, TaskVAE, VAEConfig, VAETrainConfig, evaluate_vae, train_vae
+    from barn_nav.geometry import WALL_ROWS
+    from gcl.vae import (TaskDecoder, VAEConfig, VAETrainConfig, calibrate_threshold, evaluate_vae,
+                         train_vae)
 
     cfg = load_config(args.config, args.overrides)
     if cfg.torch_threads is not None:
@@ -88,6 +90,10 @@ def _train(args) -> int:
     start = time.perf_counter()
     vae, history = train_vae(grids, model_cfg, train_cfg, log_every=max(1, train_cfg.epochs // 10))
     seconds = time.perf_counter() - start
+    if cfg.calibrate_threshold:
+        density = float(np.asarray(grids)[:, WALL_ROWS[0] + 1 : WALL_ROWS[1]].mean())
+        threshold = calibrate_threshold(vae, density, int(cfg.eval.num_prior), int(cfg.eval.seed))
+        print(f"decode threshold {threshold:.3f} (prior density matched to the training tasks' {density:.3f})")
     out = Path(cfg.out)
     meta = {"config": OmegaConf.to_container(cfg), "train_seconds": round(seconds, 1),
             "final_loss": history[-1] if history else {}}

@@ -135,6 +135,8 @@ class CurriculumTransform(Transform):
                              f"({self.num_slots} slots x {self.agents_per_slot} agents), got {list(batch_size)}")
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        # idempotent for a given reset (TorchRL may run it more than once per reset): tasks are drawn
+        # in _step when a slot finishes, here they are only handed out
         parent = self.parent
         batch_size = parent.batch_size if parent is not None else torch.Size([self.num_envs])
         self._check_batch(batch_size)
