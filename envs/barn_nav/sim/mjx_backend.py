@@ -202,6 +202,32 @@ class MjxSim:
         """:meth:`reset` with the obstacles of task grids ``[N, 30, 30]`` bool."""
         return self.reset(state, mask, self.slots_from_grids(grids))
 
+    def reset_rows(self, state: SimState, rows, grids) -> SimState:
+        """Restart only the envs ``rows [R]`` (int; entries ``>= N`` are padding) on ``grids [R, 30, 30]``.
+
+        The work (slot layout, first lidar scan) is done for the ``R`` rows alone and scattered
+        back, so resetting a few envs of a large batch costs a few envs, not the batch.
+        """
+        obstacles = self.slots_from_grids(grids)
+        r = rows.shape[0]
+        pose = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (r, 3))
+
+        def put(full, value):
+            return full.at[rows].set(jnp.broadcast_to(value, (r, *full.shape[1:])).astype(full.dtype),
+                                     mode="drop")
+
+        return SimState(
+            pose=put(state.pose, pose),
+            velocity=put(state.velocity, 0.0),
+            obstacles=put(state.obstacles, obstacles),
+            step_count=put(state.step_count, 0),
+            path_length=put(state.path_length, 0.0),
+            start_distance=put(state.start_distance, rules.START_GOAL_DISTANCE),
+            success=put(state.success, False),
+            collision=put(state.collision, False),
+            lidar=put(state.lidar, self.scan(pose, obstacles)),
+        )
+
     def step(self, state: SimState, action) -> tuple[SimState, dict]:
         """One control step for every env: ``action [N, 2]`` = commanded (v, w).
 
@@ -279,6 +305,14 @@ def _jax_device(device: torch.device):
     return devices[device.index or 0]
 
 
+def _bucket(count: int, num_envs: int, smallest: int = 16) -> int:
+    """Padded row count for resetting ``count`` envs: a power of 4 (few compiled shapes), <= ``num_envs``."""
+    size = smallest
+    while size < count:
+        size *= 4
+    return min(size, num_envs)
+
+
 def to_jax(tensor: torch.Tensor) -> jax.Array:
     """Zero-copy torch -> JAX (DLPack), same device."""
     return jax.dlpack.from_dlpack(tensor.contiguous())
@@ -316,7 +350,7 @@ class MjxBackend:
         self.jax_device = _jax_device(self.device)
         self.mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
         self.core = MjxSim(self.sim, self.reward, self.mj_model, device=self.jax_device)
-        self._reset = jax.jit(self.core.reset_from_grids)
+        self._reset_rows = jax.jit(self.core.reset_rows)
         self._step = jax.jit(self.core.step)
         self._observe = jax.jit(self.core.observe)
         self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
@@ -331,8 +365,14 @@ class MjxBackend:
         """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored)."""
         check_reset_args(mask, grids, self.num_envs, self.core.num_slots, self.name)
         mask, grids = mask.to(self.device), grids.to(self.device)
-        self.state = self._reset(self.state, to_jax(mask), to_jax(grids))
-        self.grids = torch.where(mask[:, None, None], grids, self.grids)
+        index = torch.nonzero(mask).squeeze(1)
+        if index.numel():
+            size = _bucket(index.numel(), self.num_envs)
+            rows = torch.full((size,), self.num_envs, dtype=torch.int32, device=self.device)
+            rows[: index.numel()] = index.to(torch.int32)
+            row_grids = grids[index[torch.arange(size, device=self.device).clamp(max=index.numel() - 1)]]
+            self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids.contiguous()))
+            self.grids = torch.where(mask[:, None, None], grids, self.grids)
         return self._outputs(self._observe(self.state))
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
