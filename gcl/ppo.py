@@ -169,7 +169,7 @@ class PPOAgent:
                 steps += 1
         self.updates += 1
         result = {key: value / steps for key, value in totals.items()}
-        result["advantage_std"] = float(batch["advantage"].std())
+        result["advantage_std"] = float(batch["advantage"].std(correction=0))
         result["value_mean"] = float(batch["state_value"].mean())
         result["lr"] = float(self.optimizer.param_groups[0]["lr"])
         if not all(math.isfinite(v) for v in result.values()):

@@ -96,9 +96,27 @@ def test_smoke_preset_learns_and_beats_a_random_policy(tmp_path, capsys):
     start = time.monotonic()
     assert gcl_main(["train", "preset=smoke", f"run_dir={tmp_path / 'run'}", "trainer.progress_bar=false"]) == 0
     elapsed = time.monotonic() - start
+    capsys.readouterr()
     trained = json.loads((tmp_path / "run" / "eval" / "test.json").read_text())["summary"]
     assert gcl_main(["eval", str(tmp_path / "run"), "--policy", "random", "--json"]) == 0
     random_ = json.loads(capsys.readouterr().out)["summary"]
     assert trained["episodes"] == random_["episodes"] == 90
     assert trained["progress"] > random_["progress"], (trained, random_)
     assert elapsed < 180, elapsed
+
+
+def test_eval_cli_on_a_trained_run(capsys, tmp_path, taskset_path):
+    run_dir = tmp_path / "run"
+    assert gcl_main(["train", *TINY, "trainer.iterations=1", "trainer.final_test=false",
+                     f"env.taskset={taskset_path}", f"run_dir={run_dir}"]) == 0
+    capsys.readouterr()
+    assert gcl_main(["eval", str(run_dir), "--split", "val", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["split"] == "val" and result["policy"] == "student" and result["summary"]["episodes"] == 2
+    assert json.loads((run_dir / "eval" / "val.json").read_text()) == result
+    assert gcl_main(["eval", str(run_dir / "checkpoints" / "last.pt"), "--split", "val"]) == 0
+    assert "| Navigation Progress (%) |" in capsys.readouterr().out
+    assert gcl_main(["eval", str(tmp_path / "nothing")]) == 2
+    assert "no such run directory or checkpoint" in one_error_line(capsys)
+    assert gcl_main(["eval", str(run_dir), "--split", "bogus"]) == 2
+    assert "invalid choice" in one_error_line(capsys)

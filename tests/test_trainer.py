@@ -55,8 +55,8 @@ def run(cfg, until=None):
     return trainer, scalars
 
 
-def test_env_config_spells_out_the_simulator_defaults():
-    env = compose_config(["preset=smoke"]).env
+def test_env_config_carries_the_simulator_defaults():
+    env = compose_config(["preset=paper"]).env  # a preset that leaves the simulator alone
     as_yaml = lambda cfg: {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}
     assert OmegaConf.to_container(env.sim) == as_yaml(SimConfig())
     assert OmegaConf.to_container(env.reward) == as_yaml(RewardConfig())
@@ -122,3 +122,14 @@ def test_nan_reward_stops_with_a_clear_error_and_keeps_the_checkpoint(taskset_pa
     with pytest.raises(UserError, match=r"student: PPO loss is nan .* no checkpoint had been saved yet"):
         run(cfg)
     assert not (tmp_path / "run" / "checkpoints" / "last.pt").exists()  # nothing good to keep yet
+
+
+def test_gcl_method_trains_student_and_antagonist(taskset_path, tmp_path):
+    cfg = tiny_cfg(taskset_path, "method=gcl", f"run_dir={tmp_path / 'run'}", "trainer.iterations=2",
+                   "trainer.eval_interval=0", "trainer.final_test=false")
+    trainer, scalars = run(cfg)
+    assert trainer.num_envs == 4 and trainer.antagonist is not None
+    assert np.isfinite(scalars["student/loss_critic"]) and np.isfinite(scalars["antagonist/loss_critic"])
+    student = torch.cat([p.flatten() for p in trainer.student.actor.parameters()])
+    antagonist = torch.cat([p.flatten() for p in trainer.antagonist.actor.parameters()])
+    assert not torch.equal(student, antagonist)

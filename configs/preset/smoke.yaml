@@ -1,16 +1,19 @@
 # @package _global_
-# CPU smoke run: the mujoco backend, a few envs, a couple of minutes on 2 cores
-# including the final test-split evaluation. It learns: its navigation progress
-# on the test maps beats a random policy's (docs/training.md has the figures).
+# CPU smoke run: the mujoco backend, 8 envs, about 2 minutes on 2 cores including the
+# final evaluation on the 90 test maps. It learns: its navigation progress on the test
+# maps beats a random policy's (docs/training.md). The BARN time limit is cut to 30 s so
+# that evaluation episodes that never reach the goal end sooner (10 m at >= 0.5 m/s fits).
 env:
   backend: mujoco
   num_envs: 8
+  sim:
+    time_limit_s: 30.0
 trainer:
-  iterations: 24
+  iterations: 20
   frames_per_env: 64
-  eval_interval: 12
-  eval_max_maps: 8
-  checkpoint_interval: 12
+  eval_interval: 10
+  eval_max_maps: 4
+  checkpoint_interval: 10
   torch_threads: 2
 ppo:
   minibatch_size: 256
