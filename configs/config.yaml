@@ -49,6 +49,7 @@ ppo:
 # the loop (gcl.trainer.Trainer); the preset sets the sizes
 trainer:
   iterations: 100          # PPO iterations ("training epochs" in the paper)
+  time_budget_s: null      # stop after this much training wall time (s), then the final test; null: no limit
   frames_per_env: 64       # rollout steps per env per iteration (T)
   eval_interval: 10        # iterations between validation evaluations; 0 = never
   eval_max_maps: null      # validate on at most this many val maps (null: all)

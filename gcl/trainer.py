@@ -245,15 +245,28 @@ class Trainer:
         return evaluate(self.student.actor, self._eval_envs[key], tasks, episodes_per_map, split)
 
     # ------------------------------------------------------------------ media
+    def progress(self) -> float:
+        """Training progress in [0, 1]: iterations done, or wall time spent of ``trainer.time_budget_s``."""
+        tcfg = self.cfg.trainer
+        fraction = self.iteration / int(tcfg.iterations)
+        budget = tcfg.get("time_budget_s")
+        if budget:
+            fraction = max(fraction, self.wall_time / float(budget))
+        return min(fraction, 1.0)
+
     def _maybe_snapshot(self) -> None:
-        fraction = self.iteration / int(self.cfg.trainer.iterations)
+        fraction = self.progress()
         for mark in SNAPSHOT_FRACTIONS:
             if fraction + 1e-9 >= mark and mark not in self.snapshots_done:
                 grids = self.curriculum.snapshot(int(self.cfg.trainer.snapshot_tasks)).cpu().numpy()
                 path = self.run.media / f"tasks_{int(round(mark * 100)):03d}.png"
-                save_task_montage(grids, path, f"tasks trained on at {mark:.0%} (iteration {self.iteration})")
-                self.logger.log_image("media/tasks", path, self.frames)
                 self.snapshots_done.append(mark)
+                try:
+                    save_task_montage(grids, path, f"tasks trained on at {mark:.0%} (iteration {self.iteration})")
+                except ImportError as exc:  # a headless GPU box without matplotlib: keep training
+                    print(f"gcl: task snapshot skipped ({exc})", file=sys.stderr)
+                    continue
+                self.logger.log_image("media/tasks", path, self.frames)
 
     # ------------------------------------------------------------------ train
     def train(self, until: int | None = None) -> dict[str, float]:
@@ -275,7 +288,7 @@ class Trainer:
 
                 bar = tqdm(total=total, initial=self.iteration, unit="it", dynamic_ncols=True,
                            desc=self.run.root.name, file=sys.stdout)
-            while self.iteration < until:
+            while self.iteration < until and self.progress() < 1.0:
                 scalars = self._iterate()
                 if bar is not None:
                     bar.update(1)
@@ -283,7 +296,7 @@ class Trainer:
                                     succ=f"{scalars.get('train/success', math.nan):.2f}",
                                     fps=f"{scalars['perf/env_steps_per_s']:.0f}")
                 interval = int(tcfg.checkpoint_interval)
-                if self._stop_signal is not None or self.iteration == until or (
+                if self._stop_signal is not None or self.iteration == until or self.progress() >= 1.0 or (
                         interval > 0 and self.iteration % interval == 0):
                     self.save()
                 if self._stop_signal is not None:
@@ -297,7 +310,7 @@ class Trainer:
                 bar.close()
             for s, h in handlers.items():
                 signal.signal(s, h)
-        if self._stop_signal is None and self.iteration >= total and bool(tcfg.final_test):
+        if self._stop_signal is None and self.progress() >= 1.0 and bool(tcfg.final_test):
             result = self.evaluate_split("test", episodes_per_map=int(tcfg.eval_episodes_per_map))
             result.save(self.run.eval_dir, "test")
             scalars = {**scalars, **{f"test/{k}": v for k, v in result.summary.items()}}
@@ -306,7 +319,7 @@ class Trainer:
     def _iterate(self) -> dict[str, float]:
         tcfg = self.cfg.trainer
         total = int(tcfg.iterations)
-        fraction = self.iteration / total
+        fraction = self.progress()
         self.curriculum.set_progress(fraction)
         self.student.set_progress(fraction)
         start = time.perf_counter()

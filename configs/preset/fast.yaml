@@ -6,7 +6,8 @@ env:
   num_envs: 2048
   check_actions: false   # TanhNormal actions are inside the spec by construction
 trainer:
-  iterations: 600
+  iterations: 5000
+  time_budget_s: 540     # 9 minutes of training, then the test-split evaluation
   frames_per_env: 32
   eval_interval: 50
   eval_max_maps: null
