@@ -94,21 +94,6 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-#: per-env/per-slot episode bookkeeping of gcl.curriculum.CurriculumTransform that its own
-#: ``curriculum_state`` does not (yet) carry; saved here so that a resume is exact
-_TRANSFORM_BOOKKEEPING = ("env_generation", "episode_return", "return_sum", "return_max", "episode_count")
-
-
-def transform_bookkeeping(transform) -> dict[str, torch.Tensor]:
-    return {k: getattr(transform, k).clone() for k in _TRANSFORM_BOOKKEEPING if hasattr(transform, k)}
-
-
-def load_transform_bookkeeping(transform, state: dict[str, torch.Tensor]) -> None:
-    for key, value in state.items():
-        getattr(transform, key).copy_(value)
-    transform.pop_log()  # drop what the construction-time reset logged: it belongs to no iteration
-
-
 def episode_stats(batch: TensorDictBase) -> dict[str, float]:
     """Means over the episodes that finished inside a collector batch ``[N, T]`` (NaN if none)."""
     nxt = batch["next"]
@@ -198,7 +183,6 @@ class Trainer:
             "student": self.student.state_dict(),
             "antagonist": None if self.antagonist is None else self.antagonist.state_dict(),
             "curriculum": self.curriculum.state_dict(),
-            "transform": transform_bookkeeping(self.curriculum.transform),
             "sim": self.base_env.get_sim_state(),
             "carrier": self.collector._carrier.clone().cpu(),
             "traj_pool": self.collector._traj_pool.state_dict(),
@@ -215,7 +199,6 @@ class Trainer:
         if self.antagonist is not None:
             self.antagonist.load_state_dict(state["antagonist"])
         self.curriculum.load_state_dict(state["curriculum"])
-        load_transform_bookkeeping(self.curriculum.transform, state["transform"])
         self.base_env.set_sim_state(state["sim"])
         self.collector._carrier.update_(state["carrier"].to(self.collector._carrier.device))
         self.collector._traj_pool.load_state_dict(state["traj_pool"])

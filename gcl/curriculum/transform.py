@@ -178,18 +178,20 @@ class CurriculumTransform(Transform):
         return next_tensordict
 
     # ------------------------------------------------------------ checkpoint
+    #: per-env / per-slot episode bookkeeping carried by checkpoints (so a resume is exact)
+    _BOOKKEEPING = ("slot_task", "slot_generation", "env_generation", "episode_return", "return_sum",
+                    "return_max", "episode_count")
+
     def curriculum_state(self) -> dict:
-        """Slot tasks and sampler outputs (episode bookkeeping restarts after a restore)."""
-        return {"slot_task": self.slot_task.clone(), "slot_generation": self.slot_generation.clone(),
-                "slot_sample": None if self.slot_sample is None else self.slot_sample.to_dict()}
+        """Slot tasks, sampler outputs and the running episode bookkeeping (copies)."""
+        state = {k: getattr(self, k).clone() for k in self._BOOKKEEPING}
+        state["slot_sample"] = None if self.slot_sample is None else self.slot_sample.to_dict()
+        return state
 
     def load_curriculum_state(self, state: dict) -> None:
-        self.slot_task.copy_(state["slot_task"])
-        self.slot_generation.copy_(state["slot_generation"])
+        """Restore :meth:`curriculum_state`; what was logged since construction is dropped."""
+        for key in self._BOOKKEEPING:
+            getattr(self, key).copy_(state[key])
         sample = state["slot_sample"]
         self.slot_sample = None if sample is None else TensorDict(sample, batch_size=[self.num_slots])
-        self.env_generation.fill_(-1)
-        self.episode_return.zero_()
-        self.return_sum.zero_()
-        self.return_max.fill_(-torch.inf)
-        self.episode_count.zero_()
+        self._outcomes, self._given = [], []
