@@ -133,3 +133,20 @@ def test_gcl_method_trains_student_and_antagonist(taskset_path, tmp_path):
     student = torch.cat([p.flatten() for p in trainer.student.actor.parameters()])
     antagonist = torch.cat([p.flatten() for p in trainer.antagonist.actor.parameters()])
     assert not torch.equal(student, antagonist)
+
+
+def test_wandb_offline_run_is_written_under_the_run_dir(taskset_path, tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "logger=wandb", "trainer.iterations=2"))
+    offline = list((tmp_path / "run" / "wandb").rglob("*.wandb"))
+    assert offline, "no offline W&B run file was written"
+    assert offline[0].stat().st_size > 0
+
+
+def test_time_budget_ends_the_run_early_with_its_final_test(taskset_path, tmp_path):
+    trainer, scalars = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "trainer.iterations=1000",
+                                    "trainer.time_budget_s=0.5"))
+    assert 1 <= trainer.iteration < 1000 and trainer.wall_time >= 0.5
+    assert scalars["test/episodes"] == 8
+    assert (tmp_path / "run" / "eval" / "test.json").is_file()
