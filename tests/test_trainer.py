@@ -150,3 +150,16 @@ def test_time_budget_ends_the_run_early_with_its_final_test(taskset_path, tmp_pa
     assert 1 <= trainer.iteration < 1000 and trainer.wall_time >= 0.5
     assert scalars["test/episodes"] == 8
     assert (tmp_path / "run" / "eval" / "test.json").is_file()
+
+
+@pytest.mark.parametrize("method", ["base_rl", "manual_cl", "clutr", "gcl", "gcl_wo_real", "gcl_wo_task",
+                                    "gcl_wo_perf"])
+def test_every_method_runs_end_to_end_on_the_cpu(method, taskset_path, tmp_path):
+    """``preset=smoke`` sized down: collect, update, curriculum update, validation and the final test."""
+    trainer, scalars = run(tiny_cfg(taskset_path, f"method={method}", f"run_dir={tmp_path / 'run'}",
+                                    "trainer.iterations=2"))
+    assert trainer.iteration == 2 and scalars["test/episodes"] == 8
+    assert (trainer.antagonist is not None) == (method not in ("base_rl", "manual_cl"))
+    assert np.isfinite(scalars["student/loss_objective"])
+    if trainer.antagonist is not None:
+        assert np.isfinite(scalars["antagonist/loss_objective"])
