@@ -150,8 +150,8 @@ def make_agent_modules(cfg, env_specs) -> tuple[ProbabilisticActor, ValueOperato
 
     Returns:
         ``actor`` writing ``loc``, ``scale``, ``action`` and ``action_log_prob``;
-        ``critic`` writing ``state_value``. The two share no parameters. The
-        antagonist is built by a second call (independent initial weights).
+        ``critic`` writing ``state_value``, both on the env's device. The two share no
+        parameters. The antagonist is built by a second call (independent initial weights).
     """
     cfg = cfg if isinstance(cfg, ModelConfig) else ModelConfig.from_dict(cfg)
     action_spec = env_specs.action_spec
@@ -172,4 +172,5 @@ def make_agent_modules(cfg, env_specs) -> tuple[ProbabilisticActor, ValueOperato
         return_log_prob=True,
     )
     critic = ValueOperator(_CriticNet(NavEncoder(num_beams, velocity_scale, cfg), cfg), in_keys=list(OBS_KEYS))
-    return actor, critic
+    device = getattr(env_specs, "device", None) or low.device  # the networks live where the env's data does
+    return actor.to(device), critic.to(device)

@@ -200,21 +200,25 @@ class TaskVAE(nn.Module):
 
 @dataclasses.dataclass(frozen=True)
 class DecodeConfig:
-    """How :class:`TaskDecoder` repairs decodes without a route.
+    """How :class:`TaskDecoder` repairs invalid decodes.
 
     Attributes:
         repair_tries: resampling rounds around ``z`` before falling back.
         repair_sigma: standard deviation of the resampling noise (latent units).
+        max_interior_cells: most occupied interior cells (rows 1..28) a valid task may have:
+            the simulator's obstacle capacity (``SimConfig.max_interior_obstacles``, 340).
     """
 
     repair_tries: int = 8
     repair_sigma: float = 0.5
+    max_interior_cells: int = 340
 
 
 class TaskDecoder:
     """The paper's G: any latent ``z [B, D]`` -> a valid task ``[B, 30, 30]`` bool.
 
-    Valid means: wall rows filled and a start-to-goal route (``has_route``).
+    Valid means: wall rows filled, a start-to-goal route (``has_route``) and at most
+    ``cfg.max_interior_cells`` occupied interior cells (what the simulator holds).
     :meth:`__call__` returns the grids and a TensorDict of per-row repair flags
     (``resampled``, ``fallback`` bool ``[B]``); the counters ``num_decoded``,
     ``num_resampled``, ``num_fallback`` accumulate over calls.
@@ -251,8 +255,10 @@ class TaskDecoder:
         return self.vae.threshold.device
 
     def routable(self, grids: torch.Tensor) -> torch.Tensor:
-        """``has_route`` on torch grids ``[B, 30, 30]`` -> bool ``[B]`` (CPU)."""
-        return torch.from_numpy(np.asarray(self._has_route(grids.cpu().numpy())))
+        """Validity of torch grids ``[B, 30, 30]`` -> bool ``[B]`` (CPU): a route and few enough cells."""
+        grids = grids.cpu()
+        fits = grids[:, 1:-1].flatten(1).sum(1) <= self.cfg.max_interior_cells
+        return torch.from_numpy(np.asarray(self._has_route(grids.numpy()))) & fits
 
     def __call__(self, z: torch.Tensor) -> tuple[torch.Tensor, TensorDict]:
         z = z.detach().to(torch.float32).cpu()
