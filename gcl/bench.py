@@ -121,6 +121,8 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
 
     t0 = time.perf_counter()
     td = env.reset()
+    if hasattr(env.sim_backend, "warmup"):  # compile every shape before timing (jitted backends)
+        env.sim_backend.warmup()
     td.set("action", env.action_spec.rand())
     _, td = env.step_and_maybe_reset(td)
     _sync(dev)

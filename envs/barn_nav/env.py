@@ -198,6 +198,11 @@ class BarnNavEnv(EnvBase):
         self.reward_spec = real(1)
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n,), device=dev)
 
+    @property
+    def sim_backend(self):
+        """The simulation backend (``MjxBackend`` or ``MujocoBackend``) behind this env."""
+        return self._backend
+
     # ----------------------------------------------------------------- seeding
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:

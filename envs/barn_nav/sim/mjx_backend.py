@@ -305,12 +305,14 @@ def _jax_device(device: torch.device):
     return devices[device.index or 0]
 
 
-def _bucket(count: int, num_envs: int, smallest: int = 16) -> int:
-    """Padded row count for resetting ``count`` envs: a power of 4 (few compiled shapes), <= ``num_envs``."""
-    size = smallest
-    while size < count:
-        size *= 4
-    return min(size, num_envs)
+def _bucket(count: int, num_envs: int) -> int:
+    """Padded row count for resetting ``count`` envs: one small size or the whole batch.
+
+    Two shapes only, so the reset compiles twice at most (the small one covers the usual
+    trickle of finished episodes; the full one the first reset and mass resets).
+    """
+    small = min(num_envs, max(64, num_envs // 16))
+    return small if count <= small else num_envs
 
 
 def to_jax(tensor: torch.Tensor) -> jax.Array:
@@ -374,6 +376,15 @@ class MjxBackend:
             self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids.contiguous()))
             self.grids = torch.where(mask[:, None, None], grids, self.grids)
         return self._outputs(self._observe(self.state))
+
+    def warmup(self) -> None:
+        """Compile the step and both reset shapes now (pure calls; the state is left unchanged)."""
+        n = self.num_envs
+        for size in sorted({_bucket(1, n), n}):
+            rows = jnp.full((size,), n, jnp.int32)
+            grids = jnp.broadcast_to(to_jax(self.grids[:1].contiguous()), (size, *self.grids.shape[1:]))
+            jax.block_until_ready(self._reset_rows(self.state, rows, grids))
+        jax.block_until_ready(self._step(self.state, jnp.zeros((n, 2), jnp.float32)))
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
