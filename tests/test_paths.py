@@ -136,3 +136,16 @@ def test_every_real_world_is_routable():
 
     grids = load_barn300(BARN / "barn300.npz")
     assert has_route(grids).all()
+
+
+def test_small_batch_labelling_agrees_with_the_bit_parallel_fill():
+    """has_route answers small batches by labelling and large ones by the bit fill: same answers."""
+    from barn_nav.maps import paths
+    from barn_nav.maps.generator import cellular_automaton
+
+    rng = np.random.default_rng(3)
+    grids = np.concatenate([cellular_automaton(rng, 40, p, 2) for p in (0.2, 0.3, 0.35)])
+    big = paths.has_route(grids)  # 120 maps: the bit-parallel fill
+    small = np.concatenate([paths.has_route(grids[i:i + 8]) for i in range(0, len(grids), 8)])
+    assert big.any() and not big.all()
+    np.testing.assert_array_equal(big, small)

@@ -181,6 +181,24 @@ def _fill_row(seed: np.ndarray, free: np.ndarray) -> np.ndarray:
     return x
 
 
+#: batches up to this size use per-map connected-component labelling: the bit-parallel fill's
+#: Python row sweeps cost ~10 ms whatever the batch, labelling ~0.1 ms per map
+_SMALL_BATCH = 32
+
+
+def _has_route_labelled(grids: np.ndarray) -> np.ndarray:
+    """:func:`has_route` by 8-connected labelling of each map's free raster (same answer)."""
+    from scipy import ndimage
+
+    free = cspace_free(grids, ENTRY_ROW, EXIT_ROW)  # [N, 59, rows]
+    out = np.zeros(len(free), dtype=bool)
+    for n, raster in enumerate(free):
+        labels, _ = ndimage.label(raster, structure=np.ones((3, 3), dtype=bool))
+        entry, exit_ = labels[:, 0], labels[:, -1]
+        out[n] = bool(np.intersect1d(entry[entry > 0], exit_[exit_ > 0]).size)
+    return out
+
+
 def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
     """Whether each task has a collision-free route from start to goal, ``[N]`` bool.
 
@@ -193,6 +211,8 @@ def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
         chunk: maps processed together (bounds memory).
     """
     grids = validate_grids(grids)
+    if grids.shape[0] <= _SMALL_BATCH:
+        return _has_route_labelled(grids)
     out = np.zeros(grids.shape[0], dtype=bool)
     for lo in range(0, grids.shape[0], chunk):
         free = cspace_bits(grids[lo : lo + chunk], ENTRY_ROW, EXIT_ROW)
