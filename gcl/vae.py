@@ -32,6 +32,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from barn_nav.geometry import GRID_SIZE, WALL_ROWS
+from barn_nav.sim.config import SimConfig
 from gcl.errors import UserError
 
 CHECKPOINT_FORMAT = "gcl.vae/1"
@@ -206,12 +207,12 @@ class DecodeConfig:
         repair_tries: resampling rounds around ``z`` before falling back.
         repair_sigma: standard deviation of the resampling noise (latent units).
         max_interior_cells: most occupied interior cells (rows 1..28) a valid task may have:
-            the simulator's obstacle capacity (``SimConfig.max_interior_obstacles``, 340).
+            the simulator's obstacle capacity (default: ``SimConfig.max_interior_obstacles``).
     """
 
     repair_tries: int = 8
     repair_sigma: float = 0.5
-    max_interior_cells: int = 340
+    max_interior_cells: int = SimConfig.max_interior_obstacles
 
 
 class TaskDecoder:
