@@ -19,6 +19,10 @@ layer, so the measured ratio is, if anything, in the reference's favour.
 
 Each benchmark runs in a fresh spawned process (``isolate=True``) so compile
 times and peak-memory figures of one do not leak into the other.
+
+:func:`bench_train` times whole training iterations of a composed ``gcl train``
+config (collection with the policy in the loop, PPO update, curriculum update)
+in a throw-away run directory, optionally under ``cProfile``.
 """
 
 from __future__ import annotations
@@ -232,6 +236,7 @@ def _reference_step_fn(model, sim, reward):
 
 def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, tasks=None) -> BenchResult:
     """Time the naive MJX reference (see the module docstring) on the pool's first task."""
+    import barn_nav.sim  # noqa: F401  (the same XLA settings as the env, before jax loads)
     import jax
     import mujoco
 
@@ -300,3 +305,92 @@ def format_table(results: list[BenchResult]) -> str:
     lines = ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- training loop
+@dataclasses.dataclass
+class TrainBenchResult:
+    """Per-iteration figures of :func:`bench_train` (means over the timed iterations).
+
+    Attributes:
+        method: the config's ``method.name``.
+        backend, device: where the env ran.
+        num_envs: envs stepped together (students and antagonists).
+        frames_per_iteration: transitions collected per iteration.
+        warmup_s: the untimed first iterations (compiles, first resets).
+        iterations: timed iterations.
+        collect_s, update_s, curriculum_s, iteration_s: seconds per iteration of collection,
+            PPO update(s), curriculum update, and all of it.
+        collect_steps_per_s: transitions per second of the collection phase.
+        train_steps_per_s: transitions per second of whole iterations (the training rate).
+        profile: ``cProfile`` top functions by own time (text), or ``None``.
+    """
+
+    method: str
+    backend: str
+    device: str
+    num_envs: int
+    frames_per_iteration: int
+    warmup_s: float
+    iterations: int
+    collect_s: float
+    update_s: float
+    curriculum_s: float
+    iteration_s: float
+    collect_steps_per_s: float
+    train_steps_per_s: float
+    profile: str | None = None
+
+
+def bench_train(overrides: list[str], iterations: int = 5, warmup: int = 2, profile: int = 0) -> TrainBenchResult:
+    """Time ``iterations`` training iterations of ``gcl train <overrides>`` after ``warmup`` untimed ones.
+
+    The run directory goes to a temporary folder that is deleted afterwards; no evaluation,
+    no checkpoints. ``profile > 0`` runs the timed iterations under ``cProfile`` and keeps the
+    top ``profile`` functions by own time.
+    """
+    import cProfile
+    import io
+    import pstats
+    import tempfile
+
+    from gcl.cli.train import compose_config, resolve_auto_preset
+    from gcl.trainer import Trainer
+
+    with tempfile.TemporaryDirectory(prefix="gcl-bench-") as tmp:
+        cfg = compose_config(resolve_auto_preset([
+            *overrides, f"run_dir={tmp}/run", "trainer.eval_interval=0", "trainer.checkpoint_interval=0",
+            "trainer.progress_bar=false", "trainer.time_budget_s=null", "logger=csv"]))
+        trainer = Trainer(cfg)
+        try:
+            t0 = time.perf_counter()
+            backend = trainer.base_env.sim_backend
+            if hasattr(backend, "warmup"):
+                backend.warmup()
+            for _ in range(warmup):
+                trainer._iterate()
+            warmup_s = time.perf_counter() - t0
+            profiler = cProfile.Profile() if profile > 0 else None
+            if profiler is not None:
+                profiler.enable()
+            rows = [trainer._iterate() for _ in range(iterations)]
+            if profiler is not None:
+                profiler.disable()
+        finally:
+            trainer.close()
+    text = None
+    if profiler is not None:
+        out = io.StringIO()
+        pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(profile)
+        text = out.getvalue()
+
+    def mean(key):
+        return float(np.mean([row[key] for row in rows]))
+
+    frames = trainer.frames_per_batch
+    return TrainBenchResult(
+        method=str(cfg.method.name), backend=trainer.base_env.backend, device=str(trainer.base_env.device),
+        num_envs=trainer.num_envs, frames_per_iteration=frames, warmup_s=warmup_s, iterations=iterations,
+        collect_s=mean("perf/collect_s"), update_s=mean("perf/update_s"), curriculum_s=mean("perf/curriculum_s"),
+        iteration_s=mean("perf/iteration_s"), collect_steps_per_s=frames / mean("perf/collect_s"),
+        train_steps_per_s=frames / mean("perf/iteration_s"), profile=text)

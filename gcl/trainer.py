@@ -316,7 +316,9 @@ class Trainer:
             antagonist_batch = batch[m:]
             scalars.update({f"antagonist/{k}": v for k, v in episode_stats(antagonist_batch).items()})
             scalars.update({f"antagonist/{k}": v for k, v in self.antagonist.update(antagonist_batch).items()})
+        update_s = time.perf_counter() - start - collect_s
         scalars.update({k if "/" in k else f"curriculum/{k}": float(v) for k, v in self.curriculum.update().items()})
+        curriculum_s = time.perf_counter() - start - collect_s - update_s
         self.iteration += 1
         self.frames += batch.numel()
         interval = int(tcfg.eval_interval)
@@ -326,6 +328,7 @@ class Trainer:
         iteration_s = time.perf_counter() - start
         self.wall_time += iteration_s
         scalars.update({"perf/env_steps_per_s": batch.numel() / collect_s, "perf/iteration_s": iteration_s,
+                        "perf/collect_s": collect_s, "perf/update_s": update_s, "perf/curriculum_s": curriculum_s,
                         "perf/wall_time_s": self.wall_time})
         self.logger.log(self.iteration, self.frames, scalars)
         self._maybe_snapshot()

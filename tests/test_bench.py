@@ -24,3 +24,21 @@ def test_bench_maps_reports_generation_rate(capsys):
 def test_bench_rejects_a_bad_size(capsys):
     assert main(["bench", "env", "--num-envs", "0", "--steps", "3", "--no-reference"]) == 2
     assert "at least 1" in capsys.readouterr().err
+
+
+def test_bench_train_times_real_iterations_and_leaves_no_run_behind(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["bench", "train", "--iterations", "2", "--warmup", "1", "--profile", "5", "--json",
+                 "preset=smoke", "trainer.frames_per_env=8", "env.num_envs=4"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["method"] == "base_rl" and result["backend"] == "mujoco" and result["num_envs"] == 4
+    assert result["frames_per_iteration"] == 32 and result["iterations"] == 2
+    assert 0 < result["collect_s"] < result["iteration_s"] and result["update_s"] > 0
+    assert result["train_steps_per_s"] < result["collect_steps_per_s"]
+    assert "function calls" in result["profile"]
+    assert not any(tmp_path.iterdir())  # the throw-away run directory is gone
+
+
+def test_bench_train_rejects_a_bad_override(capsys):
+    assert main(["bench", "train", "--iterations", "1", "preset=smoke", "trainer.no_such_key=1"]) == 2
+    assert "no_such_key" in capsys.readouterr().err

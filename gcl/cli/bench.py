@@ -2,11 +2,14 @@
 
     gcl bench env --backend mjx --num-envs 4096 --steps 1000 [--json] [--no-reference]
     gcl bench maps [--n 100000] [--json]
+    gcl bench train [--iterations 5] [--warmup 2] [--profile 30] [--json] [key=value ...]
 
 ``env`` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API and, in the
 same run (``--reference``, the default), the naive MJX reference of
 :mod:`gcl.bench`, each in a fresh process; the table's last column is the
-speed-up over the env. See ``docs/benchmarks.md``.
+speed-up over the env. ``train`` times whole iterations of a ``gcl train``
+config (the same ``key=value`` overrides): collection, PPO update, curriculum.
+See ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -37,6 +40,13 @@ def _parser() -> argparse.ArgumentParser:
     maps.add_argument("--n", type=int, default=100_000)
     maps.add_argument("--seed", type=int, default=0)
     maps.add_argument("--json", action="store_true")
+    train = sub.add_parser("train", help="seconds per training iteration of a gcl train config")
+    train.add_argument("--iterations", type=int, default=5, help="timed iterations")
+    train.add_argument("--warmup", type=int, default=2, help="untimed iterations first (compiles)")
+    train.add_argument("--profile", type=int, default=0, metavar="K",
+                       help="run the timed iterations under cProfile and print the top K functions")
+    train.add_argument("--json", action="store_true")
+    train.add_argument("overrides", nargs="*", help="gcl train overrides (key=value), e.g. preset=fast")
     return parser
 
 
@@ -81,6 +91,29 @@ def _bench_maps(args) -> int:
     return 0
 
 
+def _bench_train(args) -> int:
+    from gcl.bench import bench_train
+
+    if args.iterations < 1 or args.warmup < 0:
+        raise UserError(f"--iterations must be >= 1 and --warmup >= 0 (got {args.iterations}, {args.warmup})")
+    bad = [o for o in args.overrides if "=" not in o]
+    if bad:
+        raise UserError(f"overrides must be key=value, got {' '.join(bad)}")
+    result = bench_train(args.overrides, iterations=args.iterations, warmup=args.warmup, profile=args.profile)
+    if args.json:
+        print(json.dumps(dataclasses.asdict(result), indent=2))
+        return 0
+    if result.profile:
+        print(result.profile)
+    r = result
+    print(f"{r.method} on {r.backend} ({r.device}), {r.num_envs} envs, {r.frames_per_iteration:,} frames/iteration, "
+          f"{r.iterations} timed iterations after {r.warmup_s:.1f} s of warm-up")
+    print(f"  per iteration: collect {r.collect_s:.3f} s, update {r.update_s:.3f} s, "
+          f"curriculum {r.curriculum_s:.3f} s, total {r.iteration_s:.3f} s")
+    print(f"  collection {r.collect_steps_per_s:,.0f} env-steps/s; training {r.train_steps_per_s:,.0f} env-steps/s")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
-    return _bench_env(args) if args.what == "env" else _bench_maps(args)
+    return {"env": _bench_env, "maps": _bench_maps, "train": _bench_train}[args.what](args)

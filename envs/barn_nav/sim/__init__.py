@@ -5,9 +5,18 @@
 * ``"mujoco"`` (:class:`~barn_nav.sim.mujoco_backend.MujocoBackend`): the MuJoCo C engine,
   one model and data per environment, native rangefinders and contacts.
 
-Importing this package keeps JAX from preallocating most of the GPU (torch shares it);
-set ``XLA_PYTHON_CLIENT_PREALLOCATE`` or ``XLA_PYTHON_CLIENT_MEM_FRACTION`` yourself before
-the first import to override. The backends load lazily (they pull in JAX or MuJoCo).
+Importing this package sets two JAX/XLA defaults before JAX loads (set them yourself before
+the first import to override):
+
+* JAX does not preallocate most of the GPU (torch shares it): ``XLA_PYTHON_CLIENT_PREALLOCATE``
+  is ``false`` unless ``XLA_PYTHON_CLIENT_PREALLOCATE`` or ``XLA_PYTHON_CLIENT_MEM_FRACTION``
+  is set;
+* XLA's fusion autotuner (which, above some batch size, times a Triton variant of every large
+  fusion against the native emitter) is off: ``--xla_gpu_experimental_enable_fusion_autotuner=false``
+  is appended to ``XLA_FLAGS`` unless that flag is already there. It made the first compile of
+  the 16384-env step take minutes on an H100 (``docs/benchmarks.md``).
+
+The backends load lazily (they pull in JAX or MuJoCo).
 """
 
 from __future__ import annotations
@@ -16,6 +25,10 @@ import os
 
 if "XLA_PYTHON_CLIENT_MEM_FRACTION" not in os.environ:
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+_FUSION_AUTOTUNER = "--xla_gpu_experimental_enable_fusion_autotuner"
+if _FUSION_AUTOTUNER not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FUSION_AUTOTUNER}=false".strip()
 
 from barn_nav.sim.config import RewardConfig, SimConfig  # noqa: E402
 
