@@ -36,4 +36,4 @@ teacher:
     normalize_advantage: true
     max_grad_norm: 1.0
 log:
-  path_length_sample: 64
+  path_length_sample: 16

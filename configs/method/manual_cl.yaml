@@ -8,4 +8,4 @@ ordered:
   start_fraction: 0.2
   end_fraction: 1.0
 log:
-  path_length_sample: 64
+  path_length_sample: 16

@@ -65,7 +65,7 @@ class MethodConfig:
     vae: dict = dataclasses.field(default_factory=lambda: {"checkpoint": "assets/vae_real.pt",
                                                            "repair_tries": 8, "repair_sigma": 0.5})
     teacher: dict = dataclasses.field(default_factory=dict)
-    log: dict = dataclasses.field(default_factory=lambda: {"path_length_sample": 64})
+    log: dict = dataclasses.field(default_factory=lambda: {"path_length_sample": 16})
 
     @classmethod
     def from_node(cls, node) -> "MethodConfig":
@@ -123,7 +123,7 @@ class Curriculum:
     """
 
     def __init__(self, name: str, transform: CurriculumTransform, sampler: TaskSampler,
-                 decoder: TaskDecoder | None = None, path_length_sample: int = 64):
+                 decoder: TaskDecoder | None = None, path_length_sample: int = 16):
         self.name = name
         self.transform = transform
         self.sampler = sampler

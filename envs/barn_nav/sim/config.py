@@ -121,12 +121,18 @@ class SimConfig:
         return _from_mapping(cls, data, "sim config")
 
 
+#: goal distances the progress reward can differentiate (see :class:`RewardConfig`)
+PROGRESS_DISTANCES = ("route", "euclidean")
+
+
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
     """Per-step reward weights (the paper: progress toward the goal, collision and time penalties).
 
     ``reward = progress * (d_prev - d_new) + time + collision * [collided] + success * [reached]``
-    where ``d`` is the Euclidean distance from the robot centre to the goal (m). With the BARN
+    where ``d`` is the robot centre's distance to the goal (m): along the shortest collision-free
+    route (``progress_distance="route"``, :mod:`barn_nav.sim.route`; the drop is clipped to
+    ``2 * v_max * control_dt`` per step) or in a straight line (``"euclidean"``). With the BARN
     start 10 m from the goal, a perfect episode collects about ``10 * progress + success``.
 
     Attributes:
@@ -134,12 +140,21 @@ class RewardConfig:
         collision: added on the step the footprint touches an obstacle (episode terminates).
         time: added every control step (a small penalty for slowness).
         success: added on the step the robot gets within ``GOAL_RADIUS`` of the goal.
+        progress_distance: ``"route"`` (default) or ``"euclidean"``: which goal distance the
+            progress term differentiates. The straight line makes every map whose way into the
+            field is not straight ahead a trap (sideways moves earn nothing); the route does not.
     """
 
     progress: float = 1.0
     collision: float = -10.0
     time: float = -0.01
     success: float = 10.0
+    progress_distance: str = "route"
+
+    def __post_init__(self):
+        if self.progress_distance not in PROGRESS_DISTANCES:
+            raise TaskError(f"reward config: progress_distance must be one of {', '.join(PROGRESS_DISTANCES)}, "
+                            f"got {self.progress_distance!r}")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "RewardConfig":

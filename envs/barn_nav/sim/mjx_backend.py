@@ -37,7 +37,7 @@ from mujoco import mjx
 from barn_nav import geometry as G
 from barn_nav import mjcf
 from barn_nav.maps.taskset import TaskError
-from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, lidar, rules
+from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, lidar, route, rules
 from barn_nav.sim.config import RewardConfig, SimConfig
 
 
@@ -53,6 +53,7 @@ class SimState(NamedTuple):
     success: jax.Array  #: [N] bool, last step reached the goal
     collision: jax.Array  #: [N] bool, last step collided
     lidar: jax.Array  #: [N, B] ranges at the current pose (m)
+    route_field: jax.Array  #: [N, H, W] route distance to the goal (m), or [N, 1, 1] zeros when unused
 
 
 class SceneConstants(NamedTuple):
@@ -137,6 +138,23 @@ class MjxSim:
         valid = jnp.arange(self.num_slots)[None, :] < flat.sum(axis=1, keepdims=True)
         return jnp.where(valid[..., None], self.scene.cells[order], self.scene.parked[None])
 
+    @property
+    def uses_route(self) -> bool:
+        """Whether the progress reward reads the route distance field."""
+        return self.reward.progress_distance == "route"
+
+    def route_fields(self, grids):
+        """Route distance fields of tasks, ``grids [N, 30, 30] -> [N, H, W]`` (``[N, 1, 1]`` zeros if unused)."""
+        if not self.uses_route:
+            return jnp.zeros((grids.shape[0], 1, 1), jnp.float32)
+        return route.route_field(grids, jnp)
+
+    def route_distance(self, state: SimState, pose):
+        """Route distance to the goal ``[N]`` (m) at poses ``[N, 3]`` (zeros if unused)."""
+        if not self.uses_route:
+            return jnp.zeros(pose.shape[0], jnp.float32)
+        return route.route_distance(state.route_field, pose[:, :2], jnp)
+
     def laser_pose(self, pose):
         """Laser origin ``[N, 2]`` and heading ``[N]`` of robot poses ``[N, 3]``."""
         if self.sim.mjx_kinematics:
@@ -172,13 +190,16 @@ class MjxSim:
     def init_state(self, num_envs: int) -> SimState:
         """Every env at the start of an empty field (all slots parked); call :meth:`reset` next."""
         obstacles = jnp.broadcast_to(self.scene.parked, (num_envs, self.num_slots, 2))
-        return self.reset(_empty_state(num_envs, self.num_slots, self.sim.num_beams),
-                          jnp.ones(num_envs, bool), obstacles)
+        empty = self.route_fields(jnp.zeros((1, G.GRID_SIZE, G.GRID_SIZE), bool))
+        field = jnp.broadcast_to(empty, (num_envs, *empty.shape[1:]))
+        return self.reset(_empty_state(num_envs, self.num_slots, self.sim.num_beams, field.shape[1:]),
+                          jnp.ones(num_envs, bool), obstacles, field)
 
-    def reset(self, state: SimState, mask, new_obstacles) -> SimState:
+    def reset(self, state: SimState, mask, new_obstacles, new_field=None) -> SimState:
         """Restart the envs where ``mask [N]`` at the start pose among ``new_obstacles [N, K, 2]``.
 
-        Rows of ``new_obstacles`` outside ``mask`` are ignored.
+        ``new_field`` (``[N, H, W]``, see :meth:`route_fields`) replaces their route fields; without
+        it they keep theirs (a restart on the same task). Rows outside ``mask`` are ignored.
         """
         n = state.pose.shape[0]
         start = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (n, 3))
@@ -196,16 +217,17 @@ class MjxSim:
             success=state.success & ~mask,
             collision=state.collision & ~mask,
             lidar=jnp.where(m1, self.scan(pose, obstacles), state.lidar),
+            route_field=state.route_field if new_field is None else jnp.where(m2, new_field, state.route_field),
         )
 
     def reset_from_grids(self, state: SimState, mask, grids) -> SimState:
-        """:meth:`reset` with the obstacles of task grids ``[N, 30, 30]`` bool."""
-        return self.reset(state, mask, self.slots_from_grids(grids))
+        """:meth:`reset` with the obstacles and route fields of task grids ``[N, 30, 30]`` bool."""
+        return self.reset(state, mask, self.slots_from_grids(grids), self.route_fields(grids))
 
     def reset_rows(self, state: SimState, rows, grids) -> SimState:
         """Restart only the envs ``rows [R]`` (int; entries ``>= N`` are padding) on ``grids [R, 30, 30]``.
 
-        The work (slot layout, first lidar scan) is done for the ``R`` rows alone and scattered
+        The work (slot layout, route field, first lidar scan) is done for the ``R`` rows alone and scattered
         back, so resetting a few envs of a large batch costs a few envs, not the batch.
         """
         obstacles = self.slots_from_grids(grids)
@@ -226,6 +248,7 @@ class MjxSim:
             success=put(state.success, False),
             collision=put(state.collision, False),
             lidar=put(state.lidar, self.scan(pose, obstacles)),
+            route_field=put(state.route_field, self.route_fields(grids)),
         )
 
     def step(self, state: SimState, action) -> tuple[SimState, dict]:
@@ -243,10 +266,13 @@ class MjxSim:
                                         for a, b in zip((pose, velocity, odometer), new))
             hit = hit | self.collides(pose, state.obstacles)
         step_count = state.step_count + 1
-        out = rules.episode_step(state.pose, pose, hit, step_count, state.start_distance, sim, self.reward, jnp)
+        out = rules.episode_step(state.pose, pose, hit, step_count, state.start_distance, sim, self.reward, jnp,
+                                 prev_route=self.route_distance(state, state.pose),
+                                 route=self.route_distance(state, pose))
         new_state = SimState(pose=pose, velocity=velocity, obstacles=state.obstacles, step_count=step_count,
                              path_length=odometer, start_distance=state.start_distance,
-                             success=out["success"], collision=hit, lidar=self.scan(pose, state.obstacles))
+                             success=out["success"], collision=hit, lidar=self.scan(pose, state.obstacles),
+                             route_field=state.route_field)
         return new_state, self.observe(new_state, out["reward"])
 
     def observe(self, state: SimState, reward=None) -> dict:
@@ -288,11 +314,11 @@ def _without_contacts(mj_model: mujoco.MjModel) -> mujoco.MjModel:
     return model
 
 
-def _empty_state(n: int, k: int, b: int) -> SimState:
+def _empty_state(n: int, k: int, b: int, field_shape: tuple[int, int]) -> SimState:
     f = jnp.zeros
     return SimState(pose=f((n, 3)), velocity=f((n, 2)), obstacles=f((n, k, 2)), step_count=f(n, jnp.int32),
                     path_length=f(n), start_distance=jnp.full(n, rules.START_GOAL_DISTANCE, jnp.float32),
-                    success=f(n, bool), collision=f(n, bool), lidar=f((n, b)))
+                    success=f(n, bool), collision=f(n, bool), lidar=f((n, b)), route_field=f((n, *field_shape)))
 
 
 # ------------------------------------------------------------------- torch interface
@@ -355,6 +381,7 @@ class MjxBackend:
         self._reset_rows = jax.jit(self.core.reset_rows)
         self._step = jax.jit(self.core.step)
         self._observe = jax.jit(self.core.observe)
+        self._route_fields = jax.jit(self.core.route_fields)
         self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
         with jax.default_device(self.jax_device):
             self.state = jax.jit(self.core.init_state, static_argnums=0)(self.num_envs)
@@ -399,8 +426,12 @@ class MjxBackend:
         return self._outputs(out)
 
     def get_state(self) -> dict[str, torch.Tensor]:
-        """Everything needed to continue bit-identically (copies, safe to keep)."""
-        d = {k: to_torch(v).clone() for k, v in self.state._asdict().items()}
+        """Everything needed to continue bit-identically (copies, safe to keep).
+
+        The route fields are not included: they are a function of ``grids``, recomputed by
+        :meth:`set_state`.
+        """
+        d = {k: to_torch(v).clone() for k, v in self.state._asdict().items() if k != "route_field"}
         d["grids"] = self.grids.clone()
         return d
 
@@ -411,10 +442,17 @@ class MjxBackend:
             raise TaskError(f"{self.name}.set_state: missing keys {', '.join(missing)}")
         fields = {}
         for key, current in self.state._asdict().items():
+            if key == "route_field":
+                continue
             value = state[key].to(self.device)
             if tuple(value.shape) != tuple(current.shape):
                 raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
                                 f"expected {list(current.shape)}")
             fields[key] = jnp.asarray(to_jax(value.clone()), dtype=current.dtype)
+        grids = state["grids"].to(self.device, torch.bool).clone()
+        if tuple(grids.shape) != tuple(self.grids.shape):
+            raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
+                            f"expected {list(self.grids.shape)}")
+        fields["route_field"] = self._route_fields(to_jax(grids))
         self.state = SimState(**fields)
-        self.grids = state["grids"].to(self.device, torch.bool).clone()
+        self.grids = grids

@@ -21,7 +21,7 @@ import torch
 from barn_nav import geometry as G
 from barn_nav import mjcf
 from barn_nav.maps.taskset import TaskError
-from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, rules
+from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, route, rules
 from barn_nav.sim.config import RewardConfig, SimConfig
 
 _STATE_DTYPES = {"pose": np.float64, "velocity": np.float64, "obstacles": np.float64, "step_count": np.int32,
@@ -71,9 +71,22 @@ class MujocoBackend:
         self.collision = np.zeros(n, bool)
         self.lidar = np.zeros((n, b))
         self.grids = torch.zeros(n, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool)
+        empty = self._route_fields(self.grids[:1].numpy())
+        self.route_field = np.repeat(empty, n, axis=0)
         self._place(np.arange(n))
         for i in range(n):
             self._scan(i)
+
+    def _route_fields(self, grids: np.ndarray) -> np.ndarray:
+        """Route distance fields ``[n, H, W]`` float64 of ``grids [n, 30, 30]`` (``[n, 1, 1]`` zeros if unused)."""
+        if self.reward.progress_distance != "route":
+            return np.zeros((len(grids), 1, 1))
+        return route.route_field(grids, np)
+
+    def _route_distance(self, pose: np.ndarray) -> np.ndarray | None:
+        if self.reward.progress_distance != "route":
+            return None
+        return route.route_distance(self.route_field, pose[:, :2], np)
 
     # -------------------------------------------------------------- MuJoCo calls
     def _place(self, envs) -> None:
@@ -122,6 +135,7 @@ class MujocoBackend:
         if len(envs):
             self.obstacles[envs] = mjcf.slot_positions(grids[envs].numpy(), self.num_slots)
             self.grids[envs] = grids[envs]
+            self.route_field[envs] = self._route_fields(grids[envs].numpy())
         self.pose[envs] = [*G.START_XY, G.START_YAW]
         self.velocity[envs] = 0.0
         self.step_count[envs] = 0
@@ -141,6 +155,7 @@ class MujocoBackend:
         command = rules.clip_command(action.detach().cpu().numpy().astype(np.float32).astype(np.float64),
                                      self.sim, np)
         prev_pose = self.pose.copy()
+        prev_route = self._route_distance(prev_pose)
         hit = np.zeros(self.num_envs, bool)
         for _ in range(self.sim.substeps):
             pose, velocity, odometer = rules.substep(self.pose, self.velocity, self.path_length, command, self.sim, np)
@@ -151,7 +166,8 @@ class MujocoBackend:
                 hit[i] = self._collides(i)
         self.step_count += 1
         out = rules.episode_step(prev_pose, self.pose, hit, self.step_count, self.start_distance,
-                                 self.sim, self.reward, np)
+                                 self.sim, self.reward, np, prev_route=prev_route,
+                                 route=self._route_distance(self.pose))
         self.success, self.collision = out["success"], hit
         for i in range(self.num_envs):
             self._scan(i)
@@ -175,5 +191,10 @@ class MujocoBackend:
                 raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
                                 f"expected {list(getattr(self, key).shape)}")
             setattr(self, key, value)
-        self.grids = torch.as_tensor(state["grids"]).cpu().to(torch.bool).clone()
+        grids = torch.as_tensor(state["grids"]).cpu().to(torch.bool).clone()
+        if tuple(grids.shape) != tuple(self.grids.shape):
+            raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
+                            f"expected {list(self.grids.shape)}")
+        self.grids = grids
+        self.route_field = self._route_fields(grids.numpy())
         self._place(range(self.num_envs))

@@ -18,8 +18,10 @@ Physical model (and its simplifications):
 * Collision is tested at every substep; the control step ends at the first colliding substep
   (pose, velocity and odometer stay there). Success is tested once per control step, on the
   final pose: the robot centre within ``GOAL_RADIUS`` of the goal and no collision.
-* Progress is the fraction of the start-goal Euclidean distance covered,
-  ``clip(1 - d_goal / d_start, 0, 1)``, on the current pose (not forced to 1 on success).
+* Progress (the episode outcome, BARN's navigation progress) is the fraction of the start-goal
+  Euclidean distance covered, ``clip(1 - d_goal / d_start, 0, 1)``, on the current pose (not
+  forced to 1 on success). The progress *reward* differentiates the route distance by default
+  (:class:`~barn_nav.sim.config.RewardConfig`, :mod:`barn_nav.sim.route`).
 """
 
 from __future__ import annotations
@@ -83,7 +85,7 @@ def goal_observation(pose, xp):
 
 
 def episode_step(prev_pose, pose, collided, step_count, start_distance,
-                 sim: SimConfig, reward: RewardConfig, xp) -> dict:
+                 sim: SimConfig, reward: RewardConfig, xp, prev_route=None, route=None) -> dict:
     """Reward and episode flags of one control step.
 
     Args:
@@ -91,6 +93,9 @@ def episode_step(prev_pose, pose, collided, step_count, start_distance,
         collided: ``[N]`` bool, the footprint touched an obstacle during the step.
         step_count: ``[N]`` int, control steps taken in the episode including this one.
         start_distance: ``[N]`` start-goal distance of each episode (m).
+        prev_route, route: ``[N]`` route distances to the goal before and after the step (m,
+            :func:`barn_nav.sim.route.route_distance`); required when
+            ``reward.progress_distance == "route"``.
 
     Returns:
         dict of ``[N]`` arrays: ``reward``, ``terminated`` (success or collision), ``truncated``
@@ -103,7 +108,12 @@ def episode_step(prev_pose, pose, collided, step_count, start_distance,
     success = (distance < G.GOAL_RADIUS) & ~collided
     terminated = success | collided
     truncated = (step_count >= sim.max_steps) & ~terminated
-    r = (reward.progress * (prev_distance - distance) + reward.time
+    if reward.progress_distance == "route":
+        limit = 2.0 * sim.v_max * sim.control_dt
+        drop = xp.clip(prev_route - route, -limit, limit)
+    else:
+        drop = prev_distance - distance
+    r = (reward.progress * drop + reward.time
          + xp.where(collided, reward.collision, 0.0) + xp.where(success, reward.success, 0.0))
     progress = xp.clip(1.0 - distance / start_distance, 0.0, 1.0)
     return dict(reward=r, terminated=terminated, truncated=truncated, success=success,

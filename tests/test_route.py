@@ -1,0 +1,112 @@
+"""Route distance field: matches the planner's shortest paths, numpy == JAX, and drives the reward."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from barn_nav import geometry as G
+from barn_nav.maps import TaskError
+from barn_nav.maps.dataset import default_taskset
+from barn_nav.maps.paths import cspace_free, has_route
+from barn_nav.sim import make_backend, route
+from barn_nav.sim.config import RewardConfig, SimConfig
+
+
+def walls_only() -> np.ndarray:
+    grid = np.zeros((30, 30), bool)
+    grid[list(G.WALL_ROWS)] = True
+    return grid
+
+
+def gated_wall() -> np.ndarray:
+    """A wall across the field at y = 6.675 m with one opening at x = -3.825 .. -3.675 m (left)."""
+    grid = walls_only()
+    grid[:, 10] = True
+    grid[3:7, 10] = False  # cells r = 3..6 free; the robot's centre fits through r = 4, 5
+    return grid
+
+
+def test_free_cells_are_the_route_checks_cspace():
+    grids = default_taskset().grids[:12]
+    lo, hi = -40, 80  # raster rows (y = FIELD_Y0 + 0.075 row): corridor, field and above
+    want = cspace_free(grids, lo, hi)  # [N, 59, rows], x = FIELD_X0 + 0.075 i between the wall lines
+    got = route.free_cells(grids, np)[:, -route.I0: -route.I0 + 59, lo - route.J0: hi - route.J0 + 1]
+    np.testing.assert_array_equal(got, want)
+
+
+def test_route_from_start_matches_the_planner_on_real_maps():
+    tasks = default_taskset()
+    pick = np.arange(0, len(tasks), 10)
+    field = route.route_field(tasks.grids[pick], np)
+    start = np.tile(np.array([G.START_XY]), (len(pick), 1))
+    ratio = route.route_distance(field, start, np) / tasks.path_length[pick]
+    # 8-neighbour distances over-estimate the any-angle shortest path by at most ~8%
+    assert np.all(ratio > 0.99) and np.all(ratio < 1.08), ratio
+
+
+def test_open_field_route_is_the_straight_line():
+    field = route.route_field(walls_only()[None], np)
+    points = np.array([[-2.25, 3.0], [-2.25, 8.0], [-1.0, 10.0]])
+    euclid = np.hypot(points[:, 0] - G.GOAL_XY[0], points[:, 1] - G.GOAL_XY[1])
+    got = route.route_distance(np.repeat(field, 3, 0), points, np)
+    np.testing.assert_allclose(got, euclid, rtol=0.09)
+    assert np.all(got >= euclid - 1e-9)
+
+
+def test_numpy_and_jax_fields_agree():
+    grids = np.stack([walls_only(), gated_wall(), default_taskset().grids[7]])
+    field_np = route.route_field(grids, np)
+    field_jax = np.asarray(jax.jit(lambda g: route.route_field(g, jnp))(jnp.asarray(grids)))
+    assert field_jax.dtype == np.float32
+    np.testing.assert_allclose(field_jax, field_np, atol=1e-4)
+    xy = np.array([[-2.25, 3.0], [-3.0, 6.0], [-0.3, 12.0]])
+    np.testing.assert_allclose(np.asarray(route.route_distance(jnp.asarray(field_jax), jnp.asarray(xy), jnp)),
+                               route.route_distance(field_np, xy, np), atol=1e-4)
+
+
+def test_route_leads_sideways_to_the_opening():
+    grid = gated_wall()
+    assert has_route(grid[None])[0]
+    field = route.route_field(grid[None], np)
+    centre, toward_gap, away = np.array([[-2.25, 6.0], [-3.0, 6.0], [-1.5, 6.0]])
+    d = route.route_distance(np.repeat(field, 3, 0), np.stack([centre, toward_gap, away]), np)
+    assert d[1] < d[0] < d[2]
+    # the straight line says the opposite of "toward the gap is better"
+    euclid = np.hypot(np.array([centre[0], toward_gap[0]]) - G.GOAL_XY[0], 6.0 - G.GOAL_XY[1])
+    assert euclid[1] > euclid[0]
+
+
+def test_unreachable_cells_get_the_cap():
+    grid = walls_only()
+    grid[:, 10] = True  # no opening: nothing below the wall reaches the goal
+    field = route.route_field(grid[None], np)
+    assert route.route_distance(field, np.array([G.START_XY]), np)[0] == pytest.approx(route.UNREACHABLE)
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+def test_reward_pays_the_route_distance_covered(backend):
+    sim = SimConfig(lidar_chunk=0)
+    grids = torch.from_numpy(np.stack([gated_wall(), gated_wall()]))
+    rewards = {}
+    for kind in ("route", "euclidean"):
+        b = make_backend(backend, 2, sim=sim, reward=RewardConfig(progress_distance=kind), device="cpu")
+        b.reset(torch.ones(2, dtype=torch.bool), grids)
+        # env 0 turns left (toward the opening, +x is the robot's right at yaw pi/2), env 1 right
+        action = torch.tensor([[1.0, 3.0], [1.0, -3.0]])
+        total = torch.zeros(2)
+        for _ in range(4):
+            total += b.step(action)["reward"]
+        rewards[kind] = total
+    assert rewards["route"][0] > rewards["route"][1]  # the route pays for heading to the opening
+    assert abs(float(rewards["euclidean"][0] - rewards["euclidean"][1])) < 0.02  # the straight line is blind
+
+
+def test_bad_progress_distance_is_rejected():
+    with pytest.raises(TaskError, match="progress_distance"):
+        RewardConfig(progress_distance="manhattan")
+    with pytest.raises(TaskError, match="progress_distance"):
+        RewardConfig.from_dict({"progress_distance": "geodesic"})
