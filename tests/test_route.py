@@ -110,3 +110,50 @@ def test_bad_progress_distance_is_rejected():
         RewardConfig(progress_distance="manhattan")
     with pytest.raises(TaskError, match="progress_distance"):
         RewardConfig.from_dict({"progress_distance": "geodesic"})
+
+
+def test_mjx_route_cache_gives_the_computed_fields():
+    from barn_nav.sim.mjx_backend import MjxBackend
+
+    pool = torch.from_numpy(default_taskset().grids[:3])
+    cached = MjxBackend(4, sim=SimConfig(lidar_chunk=0), device="cpu")
+    assert cached.route_cache is not None
+    reference = MjxBackend(4, sim=SimConfig(lidar_chunk=0), device="cpu")
+    reference.route_cache = None  # always computes
+    everyone = torch.ones(4, dtype=torch.bool)
+    first = pool[[0, 1, 2, 0]]
+    for backend in (cached, reference):
+        backend.reset(everyone, first)
+    assert cached.route_cache.count == 3  # env 3 repeats task 0: kept once
+    # every row known now: the fields come from the cache, and match a fresh computation
+    again = pool[[2, 0, 1, 1]]
+    for backend in (cached, reference):
+        backend.reset(everyone, again)
+    assert cached.route_cache.count == 3
+    np.testing.assert_array_equal(np.asarray(cached.state.route_field), np.asarray(reference.state.route_field))
+    action = torch.tensor([[1.0, 0.5]] * 4)
+    torch.testing.assert_close(cached.step(action)["reward"], reference.step(action)["reward"])
+    # a partial reset with one new task mixes cached and computed rows
+    new = pool[[0, 0, 0, 0]].clone()
+    new[2, 10, 12] = ~new[2, 10, 12]
+    mask = torch.tensor([False, False, True, False])
+    for backend in (cached, reference):
+        backend.reset(mask, new)
+    assert cached.route_cache.count == 4
+    np.testing.assert_array_equal(np.asarray(cached.state.route_field), np.asarray(reference.state.route_field))
+
+
+def test_route_cache_starts_over_when_full():
+    from barn_nav.sim.mjx_backend import RouteFieldCache
+
+    cache = RouteFieldCache(2, (1, 1), torch.device("cpu"))
+    grids = torch.zeros(3, 30, 30, dtype=torch.bool)
+    grids[1, 0, 0] = grids[2, 0, 1] = True
+    fields = torch.arange(3.0).reshape(3, 1, 1)
+    cache.insert(cache.key(grids[:2]), grids[:2], fields[:2])
+    _, slot, hit = cache.lookup(grids)
+    assert hit.tolist() == [True, True, False] and slot[:2].tolist() == [0, 1]
+    cache.insert(cache.key(grids[2:]), grids[2:], fields[2:])
+    _, slot, hit = cache.lookup(grids)
+    assert cache.count == 1 and hit.tolist() == [False, False, True]
+    assert float(cache.fields[slot[2]]) == 2.0

@@ -224,13 +224,15 @@ class MjxSim:
         """:meth:`reset` with the obstacles and route fields of task grids ``[N, 30, 30]`` bool."""
         return self.reset(state, mask, self.slots_from_grids(grids), self.route_fields(grids))
 
-    def reset_rows(self, state: SimState, rows, grids) -> SimState:
+    def reset_rows(self, state: SimState, rows, grids, fields=None) -> SimState:
         """Restart only the envs ``rows [R]`` (int; entries ``>= N`` are padding) on ``grids [R, 30, 30]``.
 
         The work (slot layout, route field, first lidar scan) is done for the ``R`` rows alone and scattered
-        back, so resetting a few envs of a large batch costs a few envs, not the batch.
+        back, so resetting a few envs of a large batch costs a few envs, not the batch. ``fields``
+        (``[R, H, W]``, e.g. from a cache of known tasks) skips computing the route fields.
         """
         obstacles = self.slots_from_grids(grids)
+        fields = self.route_fields(grids) if fields is None else fields
         r = rows.shape[0]
         pose = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (r, 3))
 
@@ -248,7 +250,7 @@ class MjxSim:
             success=put(state.success, False),
             collision=put(state.collision, False),
             lidar=put(state.lidar, self.scan(pose, obstacles)),
-            route_field=put(state.route_field, self.route_fields(grids)),
+            route_field=put(state.route_field, fields),
         )
 
     def step(self, state: SimState, action) -> tuple[SimState, dict]:
@@ -351,6 +353,67 @@ def to_torch(array: jax.Array) -> torch.Tensor:
     return torch.utils.dlpack.from_dlpack(array)
 
 
+class RouteFieldCache:
+    """Route fields of tasks seen before, so a task's field is computed once (torch, on the device).
+
+    A task is looked up by an integer hash of its grid (a weighted sum of its cells with random
+    40-bit weights, exact in int64) and confirmed by comparing the grids, so a hit is always
+    the same task. Holds up to ``capacity`` tasks; when full it starts over (empty).
+
+    Args:
+        capacity: tasks held.
+        field_shape: ``(H, W)`` of one field.
+        device: torch device.
+    """
+
+    def __init__(self, capacity: int, field_shape: tuple[int, ...], device: torch.device):
+        self.capacity = int(capacity)
+        gen = torch.Generator().manual_seed(0)
+        self.weights = torch.randint(0, 2**40, (G.GRID_SIZE * G.GRID_SIZE,), generator=gen).to(device)
+        self.keys = torch.zeros(self.capacity, dtype=torch.int64, device=device)
+        self.grids = torch.zeros(self.capacity, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=device)
+        self.fields = torch.zeros(self.capacity, *field_shape, dtype=torch.float32, device=device)
+        self.count = 0
+
+    def key(self, grids: torch.Tensor) -> torch.Tensor:
+        """Hash ``[R]`` int64 of ``grids [R, 30, 30]``."""
+        return (grids.reshape(grids.shape[0], -1).long() * self.weights).sum(1)
+
+    def lookup(self, grids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(keys [R], slot [R], hit [R] bool)`` of ``grids [R, 30, 30]``."""
+        keys = self.key(grids)
+        if self.count == 0:
+            zeros = torch.zeros_like(keys)
+            return keys, zeros, zeros.bool()
+        match = keys[:, None] == self.keys[None, : self.count]
+        slot = match.int().argmax(1)
+        hit = match.any(1) & (self.grids[slot] == grids).reshape(grids.shape[0], -1).all(1)
+        return keys, slot, hit
+
+    def insert(self, keys: torch.Tensor, grids: torch.Tensor, fields: torch.Tensor) -> None:
+        """Add tasks (``keys [k]``, ``grids [k, 30, 30]``, ``fields [k, H, W]``); duplicates are kept once."""
+        unique, first = _first_occurrences(keys)
+        keys, grids, fields = unique, grids[first], fields[first]
+        k = min(int(keys.numel()), self.capacity)
+        if self.count + k > self.capacity:
+            self.count = 0
+        sl = slice(self.count, self.count + k)
+        self.keys[sl], self.grids[sl], self.fields[sl] = keys[:k], grids[:k], fields[:k]
+        self.count += k
+
+
+def _first_occurrences(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unique values of ``keys [k]`` and the index of each one's first occurrence."""
+    unique, inverse = torch.unique(keys, return_inverse=True)
+    first = torch.full((unique.numel(),), keys.numel(), dtype=torch.long, device=keys.device)
+    first.scatter_reduce_(0, inverse, torch.arange(keys.numel(), device=keys.device), reduce="amin")
+    return unique, first
+
+
+#: tasks whose route fields an ``MjxBackend`` keeps (about 56 KB each)
+ROUTE_CACHE_TASKS: int = 1024
+
+
 class MjxBackend:
     """Batched BARN simulation on JAX behind the torch backend interface.
 
@@ -378,7 +441,7 @@ class MjxBackend:
         self.jax_device = _jax_device(self.device)
         self.mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
         self.core = MjxSim(self.sim, self.reward, self.mj_model, device=self.jax_device)
-        self._reset_rows = jax.jit(self.core.reset_rows)
+        self._reset_rows = jax.jit(self.core.reset_rows)  # traced twice: fields computed / given
         self._step = jax.jit(self.core.step)
         self._observe = jax.jit(self.core.observe)
         self._route_fields = jax.jit(self.core.route_fields)
@@ -386,6 +449,8 @@ class MjxBackend:
         with jax.default_device(self.jax_device):
             self.state = jax.jit(self.core.init_state, static_argnums=0)(self.num_envs)
         self.grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
+        self.route_cache = (RouteFieldCache(ROUTE_CACHE_TASKS, route.RASTER_SHAPE, self.device)
+                            if self.core.uses_route else None)
 
     def _outputs(self, out: dict) -> dict[str, torch.Tensor]:
         return {k: to_torch(v) for k, v in out.items()}
@@ -400,9 +465,25 @@ class MjxBackend:
             rows = torch.full((size,), self.num_envs, dtype=torch.int32, device=self.device)
             rows[: index.numel()] = index.to(torch.int32)
             row_grids = grids[index[torch.arange(size, device=self.device).clamp(max=index.numel() - 1)]]
-            self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids.contiguous()))
+            self._reset_on(rows, row_grids.contiguous())
             self.grids = torch.where(mask[:, None, None], grids, self.grids)
         return self._outputs(self._observe(self.state))
+
+    def _reset_on(self, rows: torch.Tensor, row_grids: torch.Tensor) -> None:
+        """Reset ``rows [R]`` on ``row_grids``, taking route fields from the cache when it has them all."""
+        cache = self.route_cache
+        if cache is None:
+            self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids))
+            return
+        keys, slot, hit = cache.lookup(row_grids)
+        if bool(hit.all()):
+            fields = cache.fields[slot].contiguous()
+            self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids), to_jax(fields))
+            return
+        self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids))
+        miss = ~hit & (rows < self.num_envs)  # padding rows are not envs
+        fields = to_torch(self.state.route_field)[rows[miss].long()]
+        cache.insert(keys[miss], row_grids[miss], fields)
 
     def warmup(self) -> None:
         """Compile the step and both reset shapes now (pure calls; the state is left unchanged)."""
@@ -411,6 +492,9 @@ class MjxBackend:
             rows = jnp.full((size,), n, jnp.int32)
             grids = jnp.broadcast_to(to_jax(self.grids[:1].contiguous()), (size, *self.grids.shape[1:]))
             jax.block_until_ready(self._reset_rows(self.state, rows, grids))
+            if self.route_cache is not None:
+                fields = jnp.zeros((size, *route.RASTER_SHAPE), jnp.float32)
+                jax.block_until_ready(self._reset_rows(self.state, rows, grids, fields))
         jax.block_until_ready(self._step(self.state, jnp.zeros((n, 2), jnp.float32)))
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:

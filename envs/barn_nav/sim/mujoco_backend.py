@@ -24,6 +24,9 @@ from barn_nav.maps.taskset import TaskError
 from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, route, rules
 from barn_nav.sim.config import RewardConfig, SimConfig
 
+#: tasks whose route fields a ``MujocoBackend`` keeps (about 110 KB each)
+ROUTE_CACHE_TASKS: int = 1024
+
 _STATE_DTYPES = {"pose": np.float64, "velocity": np.float64, "obstacles": np.float64, "step_count": np.int32,
                  "path_length": np.float64, "start_distance": np.float64, "success": np.bool_,
                  "collision": np.bool_, "lidar": np.float64}
@@ -71,6 +74,7 @@ class MujocoBackend:
         self.collision = np.zeros(n, bool)
         self.lidar = np.zeros((n, b))
         self.grids = torch.zeros(n, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool)
+        self._route_cache: dict[bytes, np.ndarray] = {}
         empty = self._route_fields(self.grids[:1].numpy())
         self.route_field = np.repeat(empty, n, axis=0)
         self._place(np.arange(n))
@@ -78,10 +82,24 @@ class MujocoBackend:
             self._scan(i)
 
     def _route_fields(self, grids: np.ndarray) -> np.ndarray:
-        """Route distance fields ``[n, H, W]`` float64 of ``grids [n, 30, 30]`` (``[n, 1, 1]`` zeros if unused)."""
+        """Route distance fields ``[n, H, W]`` float64 of ``grids [n, 30, 30]`` (``[n, 1, 1]`` zeros if unused).
+
+        Fields of tasks seen before come from a cache (up to ``ROUTE_CACHE_TASKS`` tasks, then it
+        starts over), the others are computed in one batch.
+        """
         if self.reward.progress_distance != "route":
             return np.zeros((len(grids), 1, 1))
-        return route.route_field(grids, np)
+        grids = np.asarray(grids, bool)
+        keys = [np.packbits(g).tobytes() for g in grids]
+        first: dict[bytes, int] = {}  # unseen task -> its first row
+        for i, k in enumerate(keys):
+            if k not in self._route_cache:
+                first.setdefault(k, i)
+        missing = dict(zip(first, route.route_field(grids[list(first.values())], np))) if first else {}
+        if len(self._route_cache) + len(missing) > ROUTE_CACHE_TASKS:
+            self._route_cache.clear()
+        self._route_cache.update(missing)
+        return np.stack([missing[k] if k in missing else self._route_cache[k] for k in keys])
 
     def _route_distance(self, pose: np.ndarray) -> np.ndarray | None:
         if self.reward.progress_distance != "route":
