@@ -235,12 +235,13 @@ def run_first_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], 
 
 
 def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str = "test",
-             policy_name: str = "student") -> EvalResult:
+             policy_name: str = "student", deterministic: bool = True) -> EvalResult:
     """Evaluate ``policy`` over every map of ``tasks``, ``episodes_per_map`` envs per map.
 
     Args:
         policy: a TorchRL policy (actor module); run under
-            ``ExplorationType.DETERMINISTIC`` (the TanhNormal's mode-like deterministic sample).
+            ``ExplorationType.DETERMINISTIC`` (the TanhNormal's mode-like deterministic sample),
+            or ``ExplorationType.RANDOM`` (sampled actions, as in training) when not ``deterministic``.
         env: an env with ``len(tasks) * episodes_per_map`` envs and ``env.sim``
             (see :func:`make_base_env`); env ``m * episodes_per_map + k`` plays map ``m``.
         tasks: the maps (their ``path_length`` gives the BARN metric's ``T_opt``).
@@ -256,7 +257,8 @@ def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str 
         raise ValueError(f"evaluation env has batch size {list(env.batch_size)}, expected [{n}]")
     base = getattr(env, "base_env", env)
     grids = torch.as_tensor(tasks.grids).repeat_interleave(episodes_per_map, 0)
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.random.fork_rng(devices=[]):
+    exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with set_exploration_type(exploration), torch.random.fork_rng(devices=[]):
         outcomes = run_first_episodes(env, policy, grids, base.sim.max_steps)
     outcomes["optimal_length"] = torch.as_tensor(tasks.path_length).repeat_interleave(episodes_per_map, 0)
     summary = summarize(outcomes, base.sim.control_dt)

@@ -116,6 +116,10 @@ def test_eval_cli_on_a_trained_run(capsys, tmp_path, taskset_path):
     assert json.loads((run_dir / "eval" / "val.json").read_text()) == result
     assert gcl_main(["eval", str(run_dir / "checkpoints" / "last.pt"), "--split", "val"]) == 0
     assert "| Navigation Progress (%) |" in capsys.readouterr().out
+    assert gcl_main(["eval", str(run_dir), "--split", "val", "--actions", "sampled", "--json"]) == 0
+    sampled = json.loads(capsys.readouterr().out)
+    assert sampled["policy"] == "student (sampled actions)" and sampled["summary"]["episodes"] == 2
+    assert json.loads((run_dir / "eval" / "val_sampled.json").read_text()) == sampled
     assert gcl_main(["eval", str(tmp_path / "nothing")]) == 2
     assert "no such run directory or checkpoint" in one_error_line(capsys)
     assert gcl_main(["eval", str(run_dir), "--split", "bogus"]) == 2

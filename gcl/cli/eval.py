@@ -1,9 +1,10 @@
-"""``gcl eval [RUN_DIR_OR_CHECKPOINT] [--split test|train|val] [--episodes-per-map K] [--json] [--policy random]``.
+"""``gcl eval [RUN_DIR_OR_CHECKPOINT] [--split test|train|val] [--episodes-per-map K] [--json] [--policy random] [--actions sampled]``.
 
-Evaluates a trained student (deterministic actions) or the random reference
+Evaluates a trained student (deterministic actions, or with ``--actions sampled``
+actions drawn from its distribution as in training) or the random reference
 policy on every map of a split, with the run's own env settings and task set.
 Prints a markdown table (or JSON with ``--json``); when the target is a run
-directory the result is also written to ``<run>/eval/<split>[_random].{json,md}``.
+directory the result is also written to ``<run>/eval/<split>[_random][_sampled].{json,md}``.
 ``--policy random`` needs no run: without a target it uses the default config.
 """
 
@@ -25,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("test", "train", "val"), default="test")
     p.add_argument("--episodes-per-map", type=int, default=1, metavar="K")
     p.add_argument("--policy", choices=("student", "random"), default="student")
+    p.add_argument("--actions", choices=("deterministic", "sampled"), default="deterministic",
+                   help="the student's deterministic action (default) or actions sampled from its "
+                        "distribution, as in training")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--seed", type=int, default=0, help="env seed (and the random policy's)")
     return p
@@ -74,10 +78,15 @@ def main(argv: list[str]) -> int:
         policy.load_state_dict(state["student"]["actor"])
         policy = policy.to(env.device)
     try:
-        result = evaluate(policy, env, tasks, args.episodes_per_map, args.split, args.policy)
+        sampled = args.actions == "sampled" and args.policy == "student"
+        if sampled:
+            torch.manual_seed(args.seed)
+        result = evaluate(policy, env, tasks, args.episodes_per_map, args.split,
+                          f"{args.policy} (sampled actions)" if sampled else args.policy, deterministic=not sampled)
     finally:
         env.close()
     if run is not None:
-        result.save(run.eval_dir, args.split if args.policy == "student" else f"{args.split}_{args.policy}")
+        stem = args.split if args.policy == "student" else f"{args.split}_{args.policy}"
+        result.save(run.eval_dir, f"{stem}_sampled" if sampled else stem)
     print(result.to_json() if args.json else result.to_markdown(), end="" if not args.json else "\n")
     return 0
