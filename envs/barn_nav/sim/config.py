@@ -138,7 +138,10 @@ class RewardConfig:
     Attributes:
         progress: reward per metre of goal distance reduced (negative when moving away).
         collision: added on the step the footprint touches an obstacle (episode terminates).
-        time: added every control step (a small penalty for slowness).
+        time: added every control step (the penalty for slowness). -0.1 rather than a token
+            -0.01: with gamma 0.99, stopping for good costs about ``time / (1 - gamma)``, and at
+            -0.01 that is -1 against -10 for a collision, so a policy learns to stop in front of
+            hard gaps (measured: ``docs/training.md``, "Time penalty").
         success: added on the step the robot gets within ``GOAL_RADIUS`` of the goal.
         progress_distance: ``"route"`` (default) or ``"euclidean"``: which goal distance the
             progress term differentiates. The straight line makes every map whose way into the
@@ -147,7 +150,7 @@ class RewardConfig:
 
     progress: float = 1.0
     collision: float = -10.0
-    time: float = -0.01
+    time: float = -0.1
     success: float = 10.0
     progress_distance: str = "route"
 
