@@ -133,7 +133,8 @@ class RewardConfig:
     where ``d`` is the robot centre's distance to the goal (m): along the shortest collision-free
     route (``progress_distance="route"``, :mod:`barn_nav.sim.route`; the drop is clipped to
     ``2 * v_max * control_dt`` per step) or in a straight line (``"euclidean"``). With the BARN
-    start 10 m from the goal, a perfect episode collects about ``10 * progress + success``.
+    start 10 m from the goal, a perfect episode collects about ``10 * progress + success + 35 * time``
+    (35 steps at 2 m/s).
 
     Attributes:
         progress: reward per metre of goal distance reduced (negative when moving away).
