@@ -97,7 +97,7 @@ _U64 = np.uint64
 _RASTER_MASK = _U64((1 << RASTER_WIDTH) - 1)
 
 
-def _half_width(dj: int) -> int:
+def cspace_half_width(dj: int) -> int:
     """Largest raster offset ``|di|`` at which a cylinder ``dj`` raster rows away blocks a node."""
     w = -1
     while ((w + 1) ** 2 + dj * dj) * RASTER_STEP**2 <= CSPACE_RADIUS**2:
@@ -105,7 +105,7 @@ def _half_width(dj: int) -> int:
     return w
 
 
-_REACH = max(dj for dj in range(8) if _half_width(dj) >= 0)  # rows a cylinder reaches: 3
+_REACH = max(dj for dj in range(8) if cspace_half_width(dj) >= 0)  # rows a cylinder reaches: 3
 _SPREAD = np.zeros(1 << 15, dtype=np.uint64)  # 15-bit r mask -> bits at raster columns 2 r
 for _bit in range(15):
     _SPREAD[(np.arange(1 << 15) >> _bit) & 1 == 1] |= _U64(1 << (2 * _bit))
@@ -148,7 +148,7 @@ def cspace_bits(grids: np.ndarray, row_lo: int, row_hi: int) -> np.ndarray:
     cols = _scene_columns(grids, c_lo, c_hi)
     dilated = {}
     for dj in range(-_REACH, _REACH + 1):
-        w = _half_width(dj)
+        w = cspace_half_width(dj)
         acc = np.zeros_like(cols)
         for di in range(-w, w + 1):
             acc |= _shift(cols, di)

@@ -38,9 +38,10 @@ import math
 import numpy as np
 
 from barn_nav import geometry as G
+from barn_nav.maps.paths import RASTER_STEP, cspace_half_width
 
-#: raster spacing (m): the half lattice
-RES: float = G.CELL / 2
+#: raster spacing (m): the half lattice of the route check
+RES: float = RASTER_STEP
 #: raster origin in nodes relative to the field's cell (0, 0)
 I0, J0 = -8, -70
 #: raster size ``(H, W)``: x from -5.025 to 0.6 m, y from -0.075 to 13.8 m
@@ -52,9 +53,9 @@ SWEEPS_PER_CHECK: int = 8
 
 
 def _block_offsets() -> tuple[tuple[int, int], ...]:
-    reach = int(math.ceil(G.CSPACE_RADIUS / RES))
-    return tuple((di, dj) for di in range(-reach, reach + 1) for dj in range(-reach, reach + 1)
-                 if (di * di + dj * dj) * RES**2 <= G.CSPACE_RADIUS**2)
+    """The route check's blocking rule (:func:`barn_nav.maps.paths.cspace_half_width`) as offsets."""
+    rows = [(dj, cspace_half_width(dj)) for dj in range(-8, 9)]
+    return tuple((di, dj) for dj, w in rows if w >= 0 for di in range(-w, w + 1))
 
 
 #: raster offsets blocked around an occupied cell (centres closer than ``CSPACE_RADIUS``)
@@ -156,11 +157,11 @@ def _dijkstra_field(free: np.ndarray, seed: np.ndarray) -> np.ndarray:
     return dijkstra(graph, directed=True, indices=source)[:source].reshape(n, h, w)
 
 
-def route_field(grids, xp, max_sweeps: int | None = None):
+def route_field(grids, xp):
     """Route distance to the goal (m) on the raster, ``grids [N, 30, 30] bool -> [N, H, W]``.
 
     Float64 with numpy (Dijkstra), float32 with JAX (jit-able relaxation in a
-    ``lax.while_loop``; ``max_sweeps`` caps it, default ``H * W``, enough for any grid).
+    ``lax.while_loop``, at most ``H * W`` sweeps, enough for any grid).
     """
     free = free_cells(grids, xp)
     if xp is np:
@@ -168,8 +169,7 @@ def route_field(grids, xp, max_sweeps: int | None = None):
         return np.where(np.isfinite(dist), dist, UNREACHABLE)
     seed = xp.broadcast_to(xp.asarray(GOAL_SEED, dtype=xp.float32), free.shape)
     dist = xp.where(free, seed, xp.inf)
-    limit = (RASTER_SHAPE[0] * RASTER_SHAPE[1]) if max_sweeps is None else int(max_sweeps)
-    blocks = -(-limit // SWEEPS_PER_CHECK)
+    blocks = -(-(RASTER_SHAPE[0] * RASTER_SHAPE[1]) // SWEEPS_PER_CHECK)
 
     def block(d):
         for _ in range(SWEEPS_PER_CHECK):
