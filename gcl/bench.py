@@ -368,12 +368,12 @@ def bench_train(overrides: list[str], iterations: int = 5, warmup: int = 2, prof
             if hasattr(backend, "warmup"):
                 backend.warmup()
             for _ in range(warmup):
-                trainer._iterate()
+                trainer.iterate()
             warmup_s = time.perf_counter() - t0
             profiler = cProfile.Profile() if profile > 0 else None
             if profiler is not None:
                 profiler.enable()
-            rows = [trainer._iterate() for _ in range(iterations)]
+            rows = [trainer.iterate() for _ in range(iterations)]
             if profiler is not None:
                 profiler.disable()
         finally:

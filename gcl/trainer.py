@@ -272,7 +272,7 @@ class Trainer:
                 bar = tqdm(total=total, initial=self.iteration, unit="it", dynamic_ncols=True,
                            desc=self.run.root.name, file=sys.stdout)
             while self.iteration < until and self.progress() < 1.0:
-                scalars = self._iterate()
+                scalars = self.iterate()
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(ret=f"{scalars.get('train/return', math.nan):.2f}",
@@ -299,7 +299,8 @@ class Trainer:
             scalars = {**scalars, **{f"test/{k}": v for k, v in result.summary.items()}}
         return scalars
 
-    def _iterate(self) -> dict[str, float]:
+    def iterate(self) -> dict[str, float]:
+        """One iteration (collect, PPO update(s), curriculum update, log, periodic eval); its scalars."""
         tcfg = self.cfg.trainer
         total = int(tcfg.iterations)
         fraction = self.progress()
