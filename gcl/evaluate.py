@@ -87,7 +87,7 @@ def load_taskset(path: str | None) -> TaskSet:
 
 
 # ---------------------------------------------------------------- environment
-def make_base_env(env_cfg: Mapping[str, Any], num_envs: int, tasks, seed: int):
+def make_base_env(env_cfg: Mapping[str, Any], num_envs: int, tasks, seed: int, time_limit_s: float | None = None):
     """A :class:`barn_nav.env.BarnNavEnv` from the ``env`` config group.
 
     Args:
@@ -96,16 +96,21 @@ def make_base_env(env_cfg: Mapping[str, Any], num_envs: int, tasks, seed: int):
         num_envs: batch size.
         tasks: task pool of envs reset without a task.
         seed: env seed (task draws and backend).
+        time_limit_s: episode time limit (s) replacing ``env.sim.time_limit_s`` (the trainer's
+            ``env.train_time_limit_s``); ``None`` keeps the sim config's.
     """
     from barn_nav.env import BarnNavEnv
     from barn_nav.sim.config import RewardConfig, SimConfig
 
+    sim = SimConfig.from_dict(env_cfg.get("sim"))
+    if time_limit_s is not None:
+        sim = dataclasses.replace(sim, time_limit_s=float(time_limit_s))
     return BarnNavEnv(
         num_envs=num_envs,
         backend=str(env_cfg["backend"]),
         device=env_cfg.get("device"),
         tasks=tasks,
-        sim=SimConfig.from_dict(env_cfg.get("sim")),
+        sim=sim,
         reward=RewardConfig.from_dict(env_cfg.get("reward")),
         seed=seed,
         check_actions=bool(env_cfg.get("check_actions", True)),

@@ -149,7 +149,8 @@ class Trainer:
         self.num_envs = self.num_slots * (2 if self.curriculum.uses_antagonist else 1)
 
         # env, agents, collector
-        self.base_env = make_base_env(cfg.env, self.num_envs, self.splits["train"].grids, int(cfg.seed))
+        self.base_env = make_base_env(cfg.env, self.num_envs, self.splits["train"].grids, int(cfg.seed),
+                                      time_limit_s=cfg.env.get("train_time_limit_s"))
         self.env = TransformedEnv(self.base_env, Compose(RewardSum(), self.curriculum.transform))
         self.student = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed), name="student")
         self.antagonist = None

@@ -83,6 +83,19 @@ def test_tiny_run_writes_its_artefacts(taskset_path, tmp_path):
     assert state["iteration"] == 4 and state["frames"] == 96
 
 
+def test_train_time_limit_shortens_training_episodes_only(taskset_path, tmp_path):
+    trainer = Trainer(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "env.train_time_limit_s=0.6"))
+    try:
+        batch = trainer.collector.next()  # 12 steps per env: every training episode ends by step 4
+        assert int(batch["next", "step_count"].max()) <= 4
+        assert trainer.base_env.sim.max_steps == 4
+        trainer.evaluate_split("val", max_maps=1)
+        (eval_env,) = trainer._eval_envs.values()
+        assert eval_env.sim.max_steps == SimConfig(time_limit_s=3).max_steps == 20  # env.sim.time_limit_s
+    finally:
+        trainer.close()
+
+
 def test_stopped_and_resumed_run_matches_an_uninterrupted_one(taskset_path, tmp_path):
     straight, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'a'}"))
     first, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'b'}"), until=2)
