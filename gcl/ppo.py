@@ -130,52 +130,76 @@ class PPOAgent:
             ``value_mean``, ``lr`` (means over every minibatch step).
 
         Raises:
-            TrainingDiverged: a loss or gradient norm is NaN/inf. The failing step
-                is not applied.
+            TrainingDiverged: a loss or gradient norm is NaN/inf. The weights and the
+                optimiser state are put back to what they were before this update.
+
+        The loop queues its minibatch steps without waiting for the device (finiteness is
+        checked once per epoch, the scalars are read once per update), so on a GPU the
+        Python side runs ahead of the kernels.
         """
-        totals: dict[str, float] = {}
-        steps = 0
         numel = batch.numel()
         mb = min(self.cfg.minibatch_size, numel)
         num_mb = max(1, numel // mb)
+        params = list(self.loss.parameters())
+        before = self._snapshot(params)
+        rows: list[torch.Tensor] = []  # per step: the loss terms, then the other scalars (on device)
         for epoch in range(self.cfg.epochs):
             with torch.no_grad():
                 self.advantage(batch)
             flat = batch.reshape(-1)
             order = torch.randperm(numel, generator=self._shuffle).to(flat.device)
             for i in range(num_mb):
-                sub = flat[order[i * mb : (i + 1) * mb]]
-                out = self.loss(sub)
-                loss = sum(out[key] for key in LOSS_KEYS if key in out.keys())
-                if not torch.isfinite(loss):
-                    raise TrainingDiverged(
-                        f"{self.name}: PPO loss is {loss.item()} at update {self.updates}, epoch {epoch}, "
-                        f"minibatch {i} ({', '.join(f'{k}={out[k].item():.4g}' for k in LOSS_KEYS if k in out.keys())})"
-                    )
+                out = self.loss(flat[order[i * mb : (i + 1) * mb]])
+                terms = [out[key] for key in LOSS_KEYS if key in out.keys()]
+                loss = sum(terms)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                grad_norm = nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.max_grad_norm)
-                if not torch.isfinite(grad_norm):
-                    raise TrainingDiverged(
-                        f"{self.name}: gradient norm is {grad_norm.item()} at update {self.updates}, "
-                        f"epoch {epoch}, minibatch {i}"
-                    )
+                grad_norm = nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)
                 self.optimizer.step()
-                scalars = {key: out[key].detach() for key in (*LOSS_KEYS, "entropy", "clip_fraction", "kl_approx")
-                           if key in out.keys()}
-                scalars["grad_norm"] = grad_norm.detach()
-                for key, value in scalars.items():
-                    totals[key] = totals.get(key, 0.0) + float(value)
-                steps += 1
+                extra = [out[key] for key in ("entropy", "clip_fraction", "kl_approx") if key in out.keys()]
+                rows.append(torch.stack([t.detach().float().reshape(()) for t in (*terms, *extra, grad_norm)]))
+            # one host sync per epoch: a non-finite step restores the weights and optimiser
+            # state of before this update and raises, so no step of it is kept
+            steps = torch.stack(rows)
+            if not bool(torch.isfinite(steps).all()):
+                self._restore_snapshot(params, before)
+                raise TrainingDiverged(self._divergence_message(steps, out, num_mb))
         self.updates += 1
-        result = {key: value / steps for key, value in totals.items()}
-        result["advantage_std"] = float(batch["advantage"].std(correction=0))
-        result["value_mean"] = float(batch["state_value"].mean())
+        names = [key for key in LOSS_KEYS if key in out.keys()]
+        names += [key for key in ("entropy", "clip_fraction", "kl_approx") if key in out.keys()]
+        names += ["grad_norm", "advantage_std", "value_mean"]
+        summary = torch.cat([steps.mean(0), batch["advantage"].std(correction=0).reshape(1).float(),
+                             batch["state_value"].mean().reshape(1).float()])
+        result = dict(zip(names, summary.tolist()))
         result["lr"] = float(self.optimizer.param_groups[0]["lr"])
         if not all(math.isfinite(v) for v in result.values()):
             bad = [k for k, v in result.items() if not math.isfinite(v)]
             raise TrainingDiverged(f"{self.name}: non-finite training scalars {', '.join(bad)} at update {self.updates}")
         return result
+
+    def _snapshot(self, params: list[torch.Tensor]) -> tuple[list[torch.Tensor], dict]:
+        """Copies of the parameters and of the optimiser state (device tensors, no host sync)."""
+        return [p.detach().clone() for p in params], copy.deepcopy(self.optimizer.state_dict())
+
+    def _restore_snapshot(self, params: list[torch.Tensor], snapshot) -> None:
+        weights, optimizer = snapshot
+        with torch.no_grad():
+            for p, w in zip(params, weights):
+                p.copy_(w)
+        self.optimizer.load_state_dict(optimizer)
+
+    def _divergence_message(self, steps: torch.Tensor, out, num_mb: int) -> str:
+        """Where and how the first non-finite step of this update failed (``steps [S, k]``)."""
+        losses = [key for key in LOSS_KEYS if key in out.keys()]
+        first = int((~torch.isfinite(steps)).any(1).nonzero()[0, 0])
+        epoch, minibatch = divmod(first, num_mb)
+        values = steps[first].tolist()
+        where = f"at update {self.updates}, epoch {epoch}, minibatch {minibatch}"
+        loss = sum(values[: len(losses)])
+        if not math.isfinite(loss):
+            terms = ", ".join(f"{k}={v:.4g}" for k, v in zip(losses, values))
+            return f"{self.name}: PPO loss is {loss} {where} ({terms})"
+        return f"{self.name}: gradient norm is {values[-1]} {where}"
 
     # ------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict:

@@ -102,6 +102,23 @@ def test_nan_reward_raises_training_diverged():
     assert all(torch.equal(a, b) for a, b in zip(weights, actor.parameters()))
 
 
+def test_nan_after_good_minibatches_puts_weights_and_optimiser_back():
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    gen = torch.Generator().manual_seed(0)
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=N // 8, epochs=2), seed=0, name="student")
+    agent.update(one_step_batch(actor, gen))  # Adam now has moments to restore
+    weights = [p.clone() for p in agent.loss.parameters()]
+    moments = [v.clone() for state in agent.optimizer.state.values() for v in state.values()]
+    batch = one_step_batch(actor, gen)
+    batch["next", "reward"][N - 1] = float("inf")  # minibatch 4 of 8 fails, after four good steps
+    with pytest.raises(TrainingDiverged, match=r"student: PPO loss is nan at update 1, epoch 0, minibatch 4 "):
+        agent.update(batch)
+    assert all(torch.equal(a, b) for a, b in zip(weights, agent.loss.parameters()))
+    after = [v for state in agent.optimizer.state.values() for v in state.values()]
+    assert len(after) == len(moments) and all(torch.equal(a, b) for a, b in zip(moments, after))
+
+
 def test_state_dict_round_trip_gives_identical_updates():
     def build():
         torch.manual_seed(0)
