@@ -142,6 +142,103 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
                        num_envs * steps / run_s, _torch_peak_mb(dev), _jax_peak_mb())
 
 
+@dataclasses.dataclass
+class PartTiming:
+    """Mean wall time of one part of an env step (see :func:`bench_env_parts`).
+
+    Attributes:
+        part: what was timed.
+        ms: milliseconds per call.
+        steps_per_s: ``num_envs / seconds per call`` (env-steps/s if every call were one step).
+    """
+
+    part: str
+    ms: float
+    steps_per_s: float
+
+
+def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, device=None, seed: int = 0,
+                    tasks=None) -> list[PartTiming]:
+    """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
+
+    Each part is called once untimed, then ``reps`` times between device syncs. For ``mjx``:
+    the jitted JAX step alone, ``MjxBackend.step`` (adds DLPack), ``BarnNavEnv.step`` (adds
+    TensorDicts), the whole ``step_and_maybe_reset``, a partial reset of 1/16 of the envs
+    (with the route fields cached, which is the steady state of a fixed task pool), the jitted
+    small-bucket ``reset_rows`` with cached and with computed route fields, and the cache
+    lookup. For ``mujoco``: the backend step, the env step and the whole call.
+    """
+    import torch
+
+    from barn_nav.env import BarnNavEnv
+
+    torch.manual_seed(seed)
+    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed)
+    dev, sim = env.device, env.sim_backend
+    td = env.reset()
+    if hasattr(sim, "warmup"):
+        sim.warmup()
+    for _ in range(20):
+        td.set("action", env.action_spec.rand())
+        _, td = env.step_and_maybe_reset(td)
+    action = env.action_spec.rand()
+    timings: list[PartTiming] = []
+
+    def timed(part, fn, n=reps):
+        result = fn()  # noqa: F841  (kept alive so that _sync waits for it)
+        _sync(dev)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            result = fn()  # noqa: F841
+        _sync(dev)
+        dt = (time.perf_counter() - t0) / n
+        timings.append(PartTiming(part, dt * 1e3, num_envs / dt))
+
+    def full_step():
+        nonlocal td
+        td.set("action", env.action_spec.rand())
+        _, td = env.step_and_maybe_reset(td)
+        return td
+
+    timed("env.step_and_maybe_reset", full_step)
+    timed("env.step (no reset)", lambda: env.step(td.clone(False).set("action", action)))
+    timed("backend.step", lambda: sim.step(action))
+    if backend == "mjx":
+        from barn_nav.sim import mjx_backend as mjx_mod
+
+        jax_action = mjx_mod.to_jax(action.contiguous())
+        timed("jitted JAX step", lambda: sim._step(sim.state, jax_action))
+        size = mjx_mod._bucket(1, num_envs)
+        count = max(1, num_envs // 16)
+        mask = torch.zeros(num_envs, dtype=torch.bool, device=dev)
+        mask[:count] = True
+        grids = env.tasks[torch.arange(num_envs, device=dev) % len(env.tasks)]
+        sim.reset(torch.ones(num_envs, dtype=torch.bool, device=dev), grids)  # their route fields are cached now
+        timed(f"backend.reset of {count} envs", lambda: sim.reset(mask, grids))
+        rows = torch.full((size,), num_envs, dtype=torch.int32, device=dev)
+        rows[:count] = torch.arange(count, dtype=torch.int32, device=dev)
+        row_grids = grids[:size].contiguous()
+        jrows, jgrids = mjx_mod.to_jax(rows), mjx_mod.to_jax(row_grids)
+        if sim.route_cache is not None:
+            _, slot, _ = sim.route_cache.lookup(row_grids)
+            fields = mjx_mod.to_jax(sim.route_cache.fields[slot].contiguous())
+            timed(f"reset_rows, {size} rows, cached fields", lambda: sim._reset_rows(sim.state, jrows, jgrids, fields))
+            timed(f"reset_rows, {size} rows, computed fields", lambda: sim._reset_rows(sim.state, jrows, jgrids),
+                  max(1, reps // 10))
+            timed(f"route cache lookup, {size} rows", lambda: sim.route_cache.lookup(row_grids))
+        else:
+            timed(f"reset_rows, {size} rows", lambda: sim._reset_rows(sim.state, jrows, jgrids))
+    return timings
+
+
+def format_parts(parts: list[PartTiming]) -> str:
+    """A plain-text table of :func:`bench_env_parts`."""
+    width = max(len(p.part) for p in parts)
+    lines = [f"{'part':<{width}}  {'ms/call':>9}  {'envs/s':>12}", f"{'-' * width}  {'-' * 9}  {'-' * 12}"]
+    lines += [f"{p.part:<{width}}  {p.ms:9.3f}  {p.steps_per_s:12,.0f}" for p in parts]
+    return "\n".join(lines)
+
+
 # ----------------------------------------------------------- naive MJX reference
 def reference_mjcf(grid: np.ndarray, sim=None) -> str:
     """MJCF of one task with capsule obstacles and one rangefinder per lidar beam.
@@ -271,16 +368,24 @@ def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, task
 
 
 # ---------------------------------------------------------------- running both
-def _call(name: str, kwargs: dict) -> dict:
+def _call(name: str, kwargs: dict):
+    if name == "parts":
+        return [dataclasses.asdict(p) for p in bench_env_parts(**kwargs)]
     fn = {"env": bench_env, "reference": bench_reference}[name]
     return dataclasses.asdict(fn(**kwargs))
 
 
-def run_isolated(name: str, **kwargs) -> BenchResult:
-    """Run benchmark ``name`` (``env`` / ``reference``) in a fresh spawned process."""
+def run_isolated(name: str, **kwargs):
+    """Run benchmark ``name`` (``env`` / ``reference`` / ``parts``) in a fresh spawned process.
+
+    Returns a :class:`BenchResult`, or for ``parts`` a list of :class:`PartTiming`.
+    """
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(1) as pool:
-        return BenchResult(**pool.apply(_call, (name, kwargs)))
+        out = pool.apply(_call, (name, kwargs))
+    if name == "parts":
+        return [PartTiming(**p) for p in out]
+    return BenchResult(**out)
 
 
 def format_table(results: list[BenchResult]) -> str:

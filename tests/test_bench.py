@@ -15,6 +15,18 @@ def test_bench_env_reports_positive_throughput(capsys):
     assert result["steps"] == 3 and result["steps_per_s"] > 0 and result["run_s"] > 0
 
 
+def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
+    assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--num-envs", "4", "--reps", "1",
+                 "--json"]) == 0
+    parts = {p["part"]: p for p in json.loads(capsys.readouterr().out)}
+    assert {"env.step_and_maybe_reset", "env.step (no reset)", "backend.step", "jitted JAX step",
+            "backend.reset of 1 envs", "reset_rows, 4 rows, cached fields", "reset_rows, 4 rows, computed fields",
+            "route cache lookup, 4 rows"} == set(parts)
+    assert all(p["ms"] > 0 and p["steps_per_s"] > 0 for p in parts.values())
+    # the route field is the expensive part of a reset: cached fields skip it
+    assert parts["reset_rows, 4 rows, cached fields"]["ms"] < parts["reset_rows, 4 rows, computed fields"]["ms"]
+
+
 def test_bench_maps_reports_generation_rate(capsys):
     assert main(["bench", "maps", "--n", "200", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

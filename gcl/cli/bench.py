@@ -1,14 +1,17 @@
 """``gcl bench``: measure environment and map-generator throughput.
 
     gcl bench env --backend mjx --num-envs 4096 --steps 1000 [--json] [--no-reference]
+    gcl bench parts --backend mjx --num-envs 4096 [--reps 50] [--json]
     gcl bench maps [--n 100000] [--json]
     gcl bench train [--iterations 5] [--warmup 2] [--profile 30] [--json] [key=value ...]
 
 ``env`` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API and, in the
 same run (``--reference``, the default), the naive MJX reference of
 :mod:`gcl.bench`, each in a fresh process; the table's last column is the
-speed-up over the env. ``train`` times whole iterations of a ``gcl train``
-config (the same ``key=value`` overrides): collection, PPO update, curriculum.
+speed-up over the env. ``parts`` times the pieces of one env step one by one
+(JAX step, DLPack, TensorDicts, partial reset, route-field cache). ``train`` times
+whole iterations of a ``gcl train`` config (the same ``key=value`` overrides):
+collection, PPO update, curriculum.
 See ``docs/benchmarks.md``.
 """
 
@@ -21,21 +24,30 @@ import json
 from gcl.errors import UserError
 
 
+def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments that say which env is timed (shared by ``env`` and ``parts``)."""
+    parser.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx")
+    parser.add_argument("--num-envs", type=int, default=1024)
+    parser.add_argument("--device", default=None, help="torch device (default: cuda if available for mjx, else cpu)")
+    parser.add_argument("--tasks", default="default", help="task file for the env's pool, or 'default'")
+    parser.add_argument("--seed", type=int, default=0)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gcl bench", description="measure environment throughput")
     sub = parser.add_subparsers(dest="what", required=True)
     env = sub.add_parser("env", help="env-steps/s of BarnNavEnv (and of the naive MJX reference)")
-    env.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx")
-    env.add_argument("--num-envs", type=int, default=1024)
+    _add_env_arguments(env)
     env.add_argument("--steps", type=int, default=1000, help="timed control steps (after the compiling first one)")
-    env.add_argument("--device", default=None, help="torch device (default: cuda if available for mjx, else cpu)")
-    env.add_argument("--tasks", default="default", help="task file for the env's pool, or 'default'")
-    env.add_argument("--seed", type=int, default=0)
     env.add_argument("--reference", action=argparse.BooleanOptionalAction, default=True,
                      help="also time the naive MJX reference (capsules, MJX contacts and rangefinders)")
     env.add_argument("--reference-steps", type=int, default=None,
                      help="timed steps of the naive reference (default: min(--steps, 50); it is slow)")
     env.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    parts = sub.add_parser("parts", help="milliseconds per call of each part of one env step")
+    _add_env_arguments(parts)
+    parts.add_argument("--reps", type=int, default=50, help="timed calls per part")
+    parts.add_argument("--json", action="store_true", help="print JSON instead of a table")
     maps = sub.add_parser("maps", help="maps/s of the map generator (with rejection)")
     maps.add_argument("--n", type=int, default=100_000)
     maps.add_argument("--seed", type=int, default=0)
@@ -73,6 +85,21 @@ def _bench_env(args) -> int:
         print(json.dumps([dataclasses.asdict(r) for r in results], indent=2))
     else:
         print(format_table(results))
+    return 0
+
+
+def _bench_parts(args) -> int:
+    from gcl.bench import format_parts, run_isolated
+
+    if args.num_envs < 1 or args.reps < 1:
+        raise UserError(f"--num-envs and --reps must be at least 1 (got {args.num_envs}, {args.reps})")
+    parts = run_isolated("parts", backend=args.backend, num_envs=args.num_envs, reps=args.reps,
+                         device=args.device, seed=args.seed, tasks=_load_tasks(args.tasks))
+    if args.json:
+        print(json.dumps([dataclasses.asdict(p) for p in parts], indent=2))
+    else:
+        print(f"{args.backend}, {args.num_envs} envs, {args.reps} calls per part")
+        print(format_parts(parts))
     return 0
 
 
@@ -116,4 +143,4 @@ def _bench_train(args) -> int:
 
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
-    return {"env": _bench_env, "maps": _bench_maps, "train": _bench_train}[args.what](args)
+    return {"env": _bench_env, "parts": _bench_parts, "maps": _bench_maps, "train": _bench_train}[args.what](args)
