@@ -46,6 +46,15 @@ ppo:
   max_grad_norm: 1.0
   anneal_lr: false
 
+# torch.compile of the hot loops (gcl.trainer.CompileConfig, as in TorchRL's sota-implementations);
+# off by default: the first iteration then pays the compile time (see docs/training.md)
+compile:
+  update: false            # each agent's PPO minibatch loss and its backward
+  policy: false            # the collector's policy
+  mode: null               # torch.compile mode: null (default) | reduce-overhead | max-autotune | ...
+  backend: inductor        # torch.compile backend (aot_eager: trace only, no code generation)
+  cudagraphs: false        # replay the collector's policy as CUDA graphs (CUDA only)
+
 # the loop (gcl.trainer.Trainer); the preset sets the sizes
 trainer:
   iterations: 100          # PPO iterations ("training epochs" in the paper)

@@ -19,6 +19,7 @@ import math
 import torch
 from tensordict import TensorDictBase
 from torch import nn
+from torchrl import compile_with_warmup
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -26,6 +27,8 @@ from gcl.errors import UserError
 
 #: loss terms summed into the optimised loss (ClipPPOLoss output keys)
 LOSS_KEYS: tuple[str, ...] = ("loss_objective", "loss_critic", "loss_entropy")
+#: other ClipPPOLoss outputs averaged into the training scalars
+EXTRA_KEYS: tuple[str, ...] = ("entropy", "clip_fraction", "kl_approx")
 
 
 class TrainingDiverged(RuntimeError):
@@ -85,9 +88,12 @@ class PPOAgent:
         cfg: a :class:`PPOConfig` or a mapping of its fields.
         seed: seed of the minibatch shuffling generator (saved in :meth:`state_dict`).
         name: a label used in error messages (``student``, ``antagonist``, ``teacher``).
+        compile: ``None`` (eager), or keyword arguments of :func:`torch.compile` (e.g.
+            ``{"mode": "reduce-overhead"}``) for the minibatch loss; its backward is then the
+            compiled one too. The first minibatch runs eagerly (TorchRL's ``compile_with_warmup``).
     """
 
-    def __init__(self, actor, critic, cfg=None, seed: int = 0, name: str = "agent"):
+    def __init__(self, actor, critic, cfg=None, seed: int = 0, name: str = "agent", compile=None):
         self.cfg = cfg if isinstance(cfg, PPOConfig) else PPOConfig.from_dict(cfg)
         self.name = name
         self.actor, self.critic = actor, critic
@@ -107,6 +113,9 @@ class PPOAgent:
         self._shuffle = torch.Generator()
         self._shuffle.manual_seed(int(seed))
         self.updates = 0
+        self._minibatch_loss = self._loss_of
+        if compile is not None:
+            self._minibatch_loss = compile_with_warmup(self._loss_of, warmup=1, **compile)
 
     # ------------------------------------------------------------------ train
     def set_progress(self, fraction: float) -> None:
@@ -149,15 +158,12 @@ class PPOAgent:
             flat = batch.reshape(-1)
             order = torch.randperm(numel, generator=self._shuffle).to(flat.device)
             for i in range(num_mb):
-                out = self.loss(flat[order[i * mb : (i + 1) * mb]])
-                terms = [out[key] for key in LOSS_KEYS if key in out.keys()]
-                loss = sum(terms)
+                out = self._minibatch_loss(flat[order[i * mb : (i + 1) * mb]])
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                out["loss"].backward()
                 grad_norm = nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)
                 self.optimizer.step()
-                extra = [out[key] for key in ("entropy", "clip_fraction", "kl_approx") if key in out.keys()]
-                rows.append(torch.stack([t.detach().float().reshape(()) for t in (*terms, *extra, grad_norm)]))
+                rows.append(torch.cat([out["scalars"], grad_norm.detach().float().reshape(1)]))
             # one host sync per epoch: a non-finite step restores the weights and optimiser
             # state of before this update and raises, so no step of it is kept
             steps = torch.stack(rows)
@@ -165,8 +171,7 @@ class PPOAgent:
                 self._restore_snapshot(params, before)
                 raise TrainingDiverged(self._divergence_message(steps, out, num_mb))
         self.updates += 1
-        names = [key for key in LOSS_KEYS if key in out.keys()]
-        names += [key for key in ("entropy", "clip_fraction", "kl_approx") if key in out.keys()]
+        names = [key for key in (*LOSS_KEYS, *EXTRA_KEYS) if key in out.keys()]
         names += ["grad_norm", "advantage_std", "value_mean"]
         summary = torch.cat([steps.mean(0), batch["advantage"].std(correction=0).reshape(1).float(),
                              batch["state_value"].mean().reshape(1).float()])
@@ -176,6 +181,15 @@ class PPOAgent:
             bad = [k for k, v in result.items() if not math.isfinite(v)]
             raise TrainingDiverged(f"{self.name}: non-finite training scalars {', '.join(bad)} at update {self.updates}")
         return result
+
+    def _loss_of(self, minibatch: TensorDictBase) -> TensorDictBase:
+        """ClipPPOLoss's output on one minibatch, plus ``loss`` (the sum of its :data:`LOSS_KEYS`)
+        and ``scalars`` ``[k]`` (detached: the loss terms, then the :data:`EXTRA_KEYS` present)."""
+        out = self.loss(minibatch)
+        terms = [out[key] for key in LOSS_KEYS if key in out.keys()]
+        extra = [out[key] for key in EXTRA_KEYS if key in out.keys()]
+        out.set("loss", sum(terms))
+        return out.set("scalars", torch.stack([t.detach().float().reshape(()) for t in (*terms, *extra)]))
 
     def _snapshot(self, params: list[torch.Tensor]) -> tuple[list[torch.Tensor], dict]:
         """Copies of the parameters and of the optimiser state (device tensors, no host sync)."""

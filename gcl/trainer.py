@@ -23,13 +23,14 @@ current iteration, save a checkpoint and stop (exit status ``128 + signal``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -43,8 +44,8 @@ from torchrl.envs.utils import ExplorationType
 from gcl.errors import UserError
 from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task_splits
 from gcl.logging import RunLogger
-from gcl.models import make_agent_modules
-from gcl.ppo import PPOAgent, TrainingDiverged
+from gcl.models import ModelConfig, make_agent_modules
+from gcl.ppo import PPOAgent, PPOConfig, TrainingDiverged
 from gcl.runs import RunDir, create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta, \
     write_text_atomic
 
@@ -52,6 +53,66 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 #: fractions of training at which pictures of the tasks being trained on are saved
 SNAPSHOT_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CompileConfig:
+    """``torch.compile`` settings of a run: the ``compile`` config block (as in TorchRL's
+    ``sota-implementations``). Everything is off by default.
+
+    Attributes:
+        update: compile each agent's PPO minibatch loss, and with it its backward
+            (:class:`~gcl.ppo.PPOAgent` ``compile=``).
+        policy: compile the collector's policy (``Collector(compile_policy=...)``).
+        mode: ``torch.compile`` mode (``None``: torch's default; ``"reduce-overhead"`` adds CUDA graphs).
+        backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
+        cudagraphs: replay the collector's policy as CUDA graphs (``Collector(cudagraph_policy=True)``);
+            CUDA only.
+    """
+
+    update: bool = False
+    policy: bool = False
+    mode: str | None = None
+    backend: str = "inductor"
+    cudagraphs: bool = False
+
+    #: the modes ``torch.compile`` takes
+    MODES: ClassVar[tuple[str, ...]] = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+
+    @classmethod
+    def from_dict(cls, cfg, device: torch.device) -> "CompileConfig":
+        """Build and check a ``compile`` block for a run on ``device``; bad values raise :class:`UserError`."""
+        cfg = dict(cfg or {})
+        unknown = sorted(set(cfg) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise UserError(f"compile config: unknown keys {', '.join(unknown)}")
+        out = cls(**cfg)
+        if out.mode is not None and out.mode not in cls.MODES:
+            raise UserError(f"compile.mode must be null or one of {', '.join(cls.MODES)}; got {out.mode!r}")
+        backends = torch.compiler.list_backends(exclude_tags=())
+        if out.backend not in backends:
+            raise UserError(f"compile.backend must be one of {', '.join(backends)}; got {out.backend!r}")
+        if out.cudagraphs and torch.device(device).type != "cuda":
+            raise UserError(f"compile.cudagraphs needs a CUDA device; the env runs on {device}")
+        return out
+
+    def torch_compile_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``torch.compile``."""
+        return {"backend": self.backend, **({"mode": self.mode} if self.mode else {})}
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Raise :class:`UserError` (or :class:`~barn_nav.maps.TaskError`) on settings a run would reject
+    once built: the ``ppo``, ``model``, ``compile``, ``env.sim`` and ``env.reward`` blocks."""
+    from barn_nav.env import default_device
+    from barn_nav.sim.config import RewardConfig, SimConfig
+
+    PPOConfig.from_dict(cfg.ppo)
+    ModelConfig.from_dict(cfg.model)
+    SimConfig.from_dict(cfg.env.get("sim"))
+    RewardConfig.from_dict(cfg.env.get("reward"))
+    device = cfg.env.get("device") or default_device(str(cfg.env.backend))
+    CompileConfig.from_dict(cfg.get("compile"), device)
 
 
 class SplitPolicy(TensorDictModuleBase):
@@ -130,6 +191,7 @@ class Trainer:
             cfg = OmegaConf.load(self.run.config)
             state = load_checkpoint(self.run.checkpoint)
         else:
+            check_config(cfg)  # before anything is written
             self.run = create_run_dir(cfg.get("run_dir"), cfg.get("runs_root", "runs"), cfg.method.name, cfg.seed)
             write_text_atomic(self.run.config, OmegaConf.to_yaml(cfg, resolve=True))
             write_meta(self.run, REPO_ROOT)
@@ -152,17 +214,22 @@ class Trainer:
         self.base_env = make_base_env(cfg.env, self.num_envs, self.splits["train"].grids, int(cfg.seed),
                                       time_limit_s=cfg.env.get("train_time_limit_s"))
         self.env = TransformedEnv(self.base_env, Compose(RewardSum(), self.curriculum.transform))
-        self.student = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed), name="student")
+        compiling = CompileConfig.from_dict(cfg.get("compile"), self.base_env.device)  # None in runs before it
+        update_compile = compiling.torch_compile_kwargs() if compiling.update else None
+        self.student = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed), name="student",
+                                compile=update_compile)
         self.antagonist = None
         policy = self.student.actor
         if self.curriculum.uses_antagonist:
             self.antagonist = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed) + 1,
-                                       name="antagonist")
+                                       name="antagonist", compile=update_compile)
             policy = SplitPolicy(self.student.actor, self.antagonist.actor, self.num_slots)
         self.frames_per_batch = self.num_envs * int(tcfg.frames_per_env)
         self.collector = Collector(
             self.env, policy, frames_per_batch=self.frames_per_batch, total_frames=-1,
             exploration_type=ExplorationType.RANDOM, trust_policy=True, auto_register_policy_transforms=False,
+            compile_policy=compiling.torch_compile_kwargs() if compiling.policy else None,
+            cudagraph_policy=compiling.cudagraphs,
         )
         self._eval_envs: dict[str, Any] = {}
         self.iteration, self.frames, self.wall_time = 0, 0, 0.0

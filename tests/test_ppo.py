@@ -136,3 +136,20 @@ def test_state_dict_round_trip_gives_identical_updates():
     assert stats_a == b.update(batch.clone())
     for pa, pb in zip(a.actor.parameters(), b.actor.parameters()):
         assert torch.equal(pa, pb)
+
+
+def test_compiled_update_matches_the_eager_one():
+    def build(compile):
+        torch.manual_seed(0)
+        actor, critic = make_agent_modules(SMALL, Specs)
+        cfg = PPOConfig(minibatch_size=16, epochs=2, entropy_coeff=0.0)  # no Monte-Carlo entropy: no draws
+        return PPOAgent(actor, critic, cfg, seed=3, compile=compile)
+
+    batch = one_step_batch(build(None).actor, torch.Generator().manual_seed(0))
+    eager, compiled = build(None), build({"backend": "aot_eager"})  # traced by dynamo + AOTAutograd
+    for _ in range(2):
+        stats_eager, stats_compiled = eager.update(batch.clone()), compiled.update(batch.clone())
+        assert stats_eager.keys() == stats_compiled.keys()
+        assert all(stats_compiled[k] == pytest.approx(v, rel=1e-4, abs=1e-6) for k, v in stats_eager.items())
+    for pa, pb in zip(eager.loss.parameters(), compiled.loss.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=1e-4, atol=1e-6)

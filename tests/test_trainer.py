@@ -176,3 +176,31 @@ def test_every_method_runs_end_to_end_on_the_cpu(method, taskset_path, tmp_path)
     assert np.isfinite(scalars["student/loss_objective"])
     if trainer.antagonist is not None:
         assert np.isfinite(scalars["antagonist/loss_objective"])
+
+
+def test_compiled_update_and_policy_train_like_the_eager_run(taskset_path, tmp_path):
+    from torch._dynamo.utils import counters
+
+    eager, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'eager'}", "trainer.iterations=2"))
+    counters.clear()
+    compiled, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'compiled'}", "trainer.iterations=2",
+                               "compile.update=true", "compile.policy=true", "compile.backend=aot_eager"))
+    rows_eager, rows_compiled = read_metrics(tmp_path / "eager" / "metrics.csv"), \
+        read_metrics(tmp_path / "compiled" / "metrics.csv")
+    assert counters["stats"]["unique_graphs"] >= 2  # the policy and the minibatch loss were traced
+    for a, b in zip(rows_eager, rows_compiled):
+        for key in ("student/loss_critic", "student/grad_norm", "train/return", "train/episodes", "frames"):
+            assert float(b[key]) == pytest.approx(float(a[key]), rel=1e-3, abs=1e-5, nan_ok=True), key
+    for pa, pb in zip(eager.student.actor.parameters(), compiled.student.actor.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=1e-3, atol=1e-5)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("compile.mode=fastest", "compile.mode must be null or one of default, reduce-overhead"),
+    ("compile.backend=nope", "compile.backend must be one of"),
+    ("compile.cudagraphs=true", "compile.cudagraphs needs a CUDA device; the env runs on cpu"),
+])
+def test_bad_compile_settings_are_clear_errors_and_write_nothing(taskset_path, tmp_path, override, message):
+    with pytest.raises(UserError, match=message):
+        Trainer(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", override))
+    assert not (tmp_path / "run").exists()
