@@ -391,21 +391,22 @@ def run_isolated(name: str, **kwargs):
 def format_table(results: list[BenchResult]) -> str:
     """A plain-text table of benchmark results, one row each.
 
-    The last column is the first row's steps/s over this row's: how many times faster the
-    env (first row) is than the reference.
+    The last column is the env's steps/s at the row's ``num_envs`` over the row's: how many
+    times faster the env is than the reference at the same batch size (``-`` without an env row).
     """
     header = ["bench", "backend", "device", "num_envs", "steps", "env-steps/s", "compile s", "setup s",
-              "torch MiB", "jax MiB", "first / this"]
+              "torch MiB", "jax MiB", "env / this"]
 
     def mb(x):
         return "-" if x is None else f"{x:.0f}"
 
+    env_rate = {r.num_envs: r.steps_per_s for r in results if r.name == "env"}
     rows = [header]
-    base = results[0].steps_per_s if results else 1.0
     for r in results:
-        rows.append([r.name, r.backend, r.device, str(r.num_envs), str(r.steps), f"{r.steps_per_s:,.0f}" if r.steps_per_s >= 100 else f"{r.steps_per_s:.2f}",
-                     f"{r.compile_s:.2f}", f"{r.setup_s:.2f}", mb(r.peak_torch_mb), mb(r.peak_jax_mb),
-                     f"{base / r.steps_per_s:.2f}x"])
+        rate = f"{r.steps_per_s:,.0f}" if r.steps_per_s >= 100 else f"{r.steps_per_s:.2f}"
+        ratio = f"{env_rate[r.num_envs] / r.steps_per_s:.2f}x" if r.num_envs in env_rate else "-"
+        rows.append([r.name, r.backend, r.device, str(r.num_envs), str(r.steps), rate, f"{r.compile_s:.2f}",
+                     f"{r.setup_s:.2f}", mb(r.peak_torch_mb), mb(r.peak_jax_mb), ratio])
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

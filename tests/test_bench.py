@@ -15,6 +15,16 @@ def test_bench_env_reports_positive_throughput(capsys):
     assert result["steps"] == 3 and result["steps_per_s"] > 0 and result["run_s"] > 0
 
 
+def test_bench_env_times_each_size_and_the_reference_beside_it(capsys):
+    assert main(["bench", "env", "--backend", "mjx", "--device", "cpu", "--num-envs", "2", "4", "--steps", "2",
+                 "--reference-steps", "1", "--reference-max-envs", "2", "--json"]) == 0
+    rows = [(r["name"], r["num_envs"]) for r in json.loads(capsys.readouterr().out)]
+    assert rows == [("env", 2), ("reference", 2), ("env", 4)]  # no reference above --reference-max-envs
+    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--no-reference"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].endswith("env / this") and table[2].endswith("1.00x")
+
+
 def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
     assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--num-envs", "4", "--reps", "1",
                  "--json"]) == 0

@@ -1,14 +1,14 @@
 """``gcl bench``: measure environment and map-generator throughput.
 
-    gcl bench env --backend mjx --num-envs 4096 --steps 1000 [--json] [--no-reference]
+    gcl bench env --backend mjx --num-envs 4096 [8192 ...] --steps 1000 [--json] [--no-reference]
     gcl bench parts --backend mjx --num-envs 4096 [--reps 50] [--json]
     gcl bench maps [--n 100000] [--json]
     gcl bench train [--iterations 5] [--warmup 2] [--profile 30] [--json] [key=value ...]
 
 ``env`` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API and, in the
 same run (``--reference``, the default), the naive MJX reference of
-:mod:`gcl.bench`, each in a fresh process; the table's last column is the
-speed-up over the env. ``parts`` times the pieces of one env step one by one
+:mod:`gcl.bench`, each in a fresh process, for every ``--num-envs`` given; the
+table's last column is the env's speed over each row's at the same size. ``parts`` times the pieces of one env step one by one
 (JAX step, DLPack, TensorDicts, partial reset, route-field cache). ``train`` times
 whole iterations of a ``gcl train`` config (the same ``key=value`` overrides):
 collection, PPO update, curriculum.
@@ -24,10 +24,14 @@ import json
 from gcl.errors import UserError
 
 
-def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments that say which env is timed (shared by ``env`` and ``parts``)."""
+def _add_env_arguments(parser: argparse.ArgumentParser, sizes: bool = False) -> None:
+    """The arguments that say which env is timed (shared by ``env`` and ``parts``); with ``sizes``,
+    ``--num-envs`` takes several batch sizes."""
     parser.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx")
-    parser.add_argument("--num-envs", type=int, default=1024)
+    if sizes:
+        parser.add_argument("--num-envs", type=int, nargs="+", default=[1024], help="one row (pair) per size")
+    else:
+        parser.add_argument("--num-envs", type=int, default=1024)
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available for mjx, else cpu)")
     parser.add_argument("--tasks", default="default", help="task file for the env's pool, or 'default'")
     parser.add_argument("--seed", type=int, default=0)
@@ -37,12 +41,14 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gcl bench", description="measure environment throughput")
     sub = parser.add_subparsers(dest="what", required=True)
     env = sub.add_parser("env", help="env-steps/s of BarnNavEnv (and of the naive MJX reference)")
-    _add_env_arguments(env)
+    _add_env_arguments(env, sizes=True)
     env.add_argument("--steps", type=int, default=1000, help="timed control steps (after the compiling first one)")
     env.add_argument("--reference", action=argparse.BooleanOptionalAction, default=True,
                      help="also time the naive MJX reference (capsules, MJX contacts and rangefinders)")
     env.add_argument("--reference-steps", type=int, default=None,
                      help="timed steps of the naive reference (default: min(--steps, 50); it is slow)")
+    env.add_argument("--reference-max-envs", type=int, default=None,
+                     help="time the reference only up to this many envs (it needs ~5.6 MiB of GPU memory per env)")
     env.add_argument("--json", action="store_true", help="print JSON instead of a table")
     parts = sub.add_parser("parts", help="milliseconds per call of each part of one env step")
     _add_env_arguments(parts)
@@ -73,19 +79,30 @@ def _load_tasks(spec: str):
 def _bench_env(args) -> int:
     from gcl.bench import format_table, run_isolated
 
-    if args.num_envs < 1 or args.steps < 1:
+    if min(args.num_envs) < 1 or args.steps < 1:
         raise UserError(f"--num-envs and --steps must be at least 1 (got {args.num_envs}, {args.steps})")
     tasks = _load_tasks(args.tasks)
-    common = dict(num_envs=args.num_envs, steps=args.steps, seed=args.seed, tasks=tasks)
-    results = [run_isolated("env", backend=args.backend, device=args.device, **common)]
-    if args.reference:
-        ref_steps = args.reference_steps or min(args.steps, 50)
-        results.append(run_isolated("reference", **{**common, "steps": ref_steps}))
+    results, failures = [], []
+    for num_envs in args.num_envs:
+        common = dict(num_envs=num_envs, seed=args.seed, tasks=tasks)
+        results.append(run_isolated("env", backend=args.backend, device=args.device, steps=args.steps, **common))
+        if args.reference and (args.reference_max_envs is None or num_envs <= args.reference_max_envs):
+            try:
+                results.append(run_isolated("reference", steps=args.reference_steps or min(args.steps, 50), **common))
+            except Exception as exc:  # e.g. out of GPU memory: report it, keep the other rows
+                failures.append({"name": "reference", "num_envs": num_envs, "error": _first_line(exc)})
     if args.json:
-        print(json.dumps([dataclasses.asdict(r) for r in results], indent=2))
+        print(json.dumps([dataclasses.asdict(r) for r in results] + failures, indent=2))
     else:
         print(format_table(results))
+        for failure in failures:
+            print(f"reference, {failure['num_envs']} envs: failed ({failure['error']})")
     return 0
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}"[:300]
 
 
 def _bench_parts(args) -> int:
