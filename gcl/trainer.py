@@ -46,8 +46,7 @@ from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task
 from gcl.logging import RunLogger
 from gcl.models import ModelConfig, make_agent_modules
 from gcl.ppo import PPOAgent, PPOConfig, TrainingDiverged
-from gcl.runs import RunDir, create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta, \
-    write_text_atomic
+from gcl.runs import create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta, write_text_atomic
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

@@ -24,22 +24,16 @@ N = 4
 STEPS = 50
 
 
-def walls_only() -> np.ndarray:
-    grid = np.zeros((30, 30), bool)
-    grid[list(G.WALL_ROWS)] = True
-    return grid
-
-
 def hand_made_tasks() -> torch.Tensor:
     """0: open field (drive straight to the goal); 1: a full barrier row at y = 5.925 (collide);
     2: random clutter with a clear lane; 3: staggered posts."""
-    open_field = walls_only()
-    barrier = walls_only()
+    open_field = G.open_field()
+    barrier = G.open_field()
     barrier[:, 5] = True
-    clutter = walls_only() | (np.random.default_rng(0).random((30, 30)) < 0.12)
+    clutter = G.open_field() | (np.random.default_rng(0).random((30, 30)) < 0.12)
     clutter[10:20, :] = False
     clutter[list(G.WALL_ROWS)] = True
-    posts = walls_only()
+    posts = G.open_field()
     posts[2:28:5, 3::6] = True
     return torch.as_tensor(np.stack([open_field, barrier, clutter, posts]))
 

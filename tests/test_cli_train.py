@@ -3,19 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
-from barn_nav.maps.generator import generate_taskset
-from barn_nav.maps.paths import shortest_paths
 from gcl.cli import main as gcl_main
 
 TINY = [
@@ -24,16 +19,6 @@ TINY = [
     "trainer.torch_threads=1", "ppo.minibatch_size=12", "ppo.epochs=1", "model.conv_channels=[4]",
     "model.hidden=[32]",
 ]
-
-
-@pytest.fixture(scope="module")
-def taskset_path(tmp_path_factory):
-    ts = generate_taskset(seed=0, n_per_pair=2, with_metrics=False)
-    lengths, paths = shortest_paths(ts.grids)
-    ts = ts.with_paths(paths)
-    ts.path_length = lengths.astype(np.float32)
-    ts.split = np.where(np.arange(len(ts)) % 3 == 2, 1, 0).astype(np.int8)
-    return ts.save(tmp_path_factory.mktemp("tasks") / "tasks.npz")
 
 
 def one_error_line(capsys) -> str:

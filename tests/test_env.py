@@ -16,27 +16,20 @@ N = 3
 BACKENDS = ("mjx", "mujoco")
 
 
-def walls_only() -> np.ndarray:
-    """A task with nothing but the two side walls: the straight drive to the goal is free."""
-    grid = np.zeros((geo.GRID_SIZE, geo.GRID_SIZE), bool)
-    grid[list(geo.WALL_ROWS)] = True
-    return grid
-
-
 def wall_across() -> np.ndarray:
     """Side walls plus a full row of cylinders across the field at y = 6.675 m: no way through."""
-    grid = walls_only()
+    grid = geo.open_field()
     grid[:, 10] = True
     return grid
 
 
 def scattered(seed: int) -> np.ndarray:
-    grid = walls_only()
+    grid = geo.open_field()
     grid[1:-1] |= np.random.default_rng(seed).random((geo.GRID_SIZE - 2, geo.GRID_SIZE)) < 0.1
     return grid
 
 
-POOL = np.stack([walls_only(), wall_across(), scattered(1), scattered(2)])
+POOL = np.stack([geo.open_field(), wall_across(), scattered(1), scattered(2)])
 EMPTY, WALL = 0, 1
 
 

@@ -39,15 +39,9 @@ def barn_dir() -> Path:
 
 
 # ------------------------------------------------------------------ fixtures
-def walls_only() -> np.ndarray:
-    grid = np.zeros((geo.GRID_SIZE, geo.GRID_SIZE), dtype=bool)
-    grid[list(geo.WALL_ROWS)] = True
-    return grid
-
-
 def open_grid() -> np.ndarray:
     """Walls and a few obstacles, with a route."""
-    grid = walls_only()
+    grid = geo.open_field()
     grid[5:9, 10] = True
     grid[20, 3:7] = True
     grid[14, 22] = True
@@ -56,7 +50,7 @@ def open_grid() -> np.ndarray:
 
 def blocked_grid() -> np.ndarray:
     """Walls and a full line of cylinders across the field: no route."""
-    grid = walls_only()
+    grid = geo.open_field()
     grid[:, 15] = True
     return grid
 
@@ -374,7 +368,7 @@ def test_rosmap_origin_pose_places_the_map(tmp_path):
     np.testing.assert_array_equal(ts.grids[0], grid)
     # shifted one cell (0.15 m) along +x: every obstacle moves one row
     shifted = import_rosmaps([write_rosmap(tmp_path, "shifted", image, origin=(-4.35, 5.1, 0.0))])
-    expected = walls_only()
+    expected = geo.open_field()
     expected[1:] |= grid[:-1]
     expected[list(geo.WALL_ROWS)] = True
     np.testing.assert_array_equal(shifted.grids[0], expected)
@@ -389,10 +383,10 @@ def test_rosmap_area_rule_and_partial_cover(tmp_path):
     half = np.full((45, 90), 0, np.uint8)  # a fully occupied map covering only y in [5.1, 7.35]
     ts = import_rosmaps([write_rosmap(tmp_path, "line", line), write_rosmap(tmp_path, "speck", speck),
                          write_rosmap(tmp_path, "half", half)], on_no_route="keep")
-    expected = walls_only()
+    expected = geo.open_field()
     expected[10, :] = True
     np.testing.assert_array_equal(ts.grids[0], expected)
-    np.testing.assert_array_equal(ts.grids[1], walls_only())
+    np.testing.assert_array_equal(ts.grids[1], geo.open_field())
     assert ts.grids[2][:, :15].all() and not ts.grids[2][1:-1, 15:].any()
     assert ts.path_length[2] == np.inf
 
@@ -469,10 +463,10 @@ def test_mesh_solids_and_open_walls(tmp_path):
     assert box.is_watertight and not wall.is_watertight
     ts = import_meshes([_save(box, tmp_path / "box.stl"), _save(wall, tmp_path / "wall.ply")],
                        on_no_route="keep")
-    expected = walls_only()
+    expected = geo.open_field()
     expected[4:7, 10:13] = True
     np.testing.assert_array_equal(ts.grids[0], expected)
-    expected = walls_only()
+    expected = geo.open_field()
     expected[20, 5:10] = True
     np.testing.assert_array_equal(ts.grids[1], expected)
     assert list(ts.names) == ["box", "wall"]

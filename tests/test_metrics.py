@@ -3,19 +3,13 @@
 import numpy as np
 import pytest
 
-from barn_nav.geometry import CELL, GOAL_XY, START_XY
+from barn_nav.geometry import CELL, GOAL_XY, START_XY, open_field
 from barn_nav.maps import METRIC_NAMES, TaskError
 from barn_nav.maps.generator import generate_grids
 from barn_nav.maps.metrics import batch_difficulty_metrics, difficulty_metrics, metric_maps, path_cells
 from barn_nav.maps.paths import shortest_paths
 
 STRAIGHT = np.array([START_XY, GOAL_XY])
-
-
-def walls_only() -> np.ndarray:
-    grid = np.zeros((30, 30), bool)
-    grid[[0, 29]] = True
-    return grid
 
 
 def test_straight_path_cells():
@@ -26,10 +20,10 @@ def test_straight_path_cells():
 
 
 def test_empty_field_metric_values():
-    m = difficulty_metrics(walls_only(), STRAIGHT)
+    m = difficulty_metrics(open_field(), STRAIGHT)
     assert m.shape == (len(METRIC_NAMES),)
     assert m[0] == pytest.approx(14 * CELL)  # cell r = 14 is 14 cells from wall row 0
-    maps = metric_maps(walls_only())
+    maps = metric_maps(open_field())
     assert maps[2, 14, 15] == 0  # no obstacle within 3 cells: no switches
     assert maps[3, 14, 15] == pytest.approx(27 * CELL)  # free cells r = 1..28 besides itself
     assert m[4] == pytest.approx(1.0)
@@ -37,7 +31,7 @@ def test_empty_field_metric_values():
 
 def test_hand_case_at_one_cell():
     """Cell (14, 15) with one cylinder two cells ahead at (14, 17), walls at r = 0 and 29."""
-    grid = walls_only()
+    grid = open_field()
     grid[14, 17] = True
     closest, visibility, dispersion, characteristic = metric_maps(grid)[:, 14, 15]
     assert closest == pytest.approx(2 * CELL)
@@ -50,7 +44,7 @@ def test_hand_case_at_one_cell():
 
 
 def test_occupied_cells_are_zero():
-    grid = walls_only()
+    grid = open_field()
     maps = metric_maps(grid)
     assert (maps[:, 0] == 0).all() and (maps[:, 29] == 0).all()
 
@@ -58,11 +52,11 @@ def test_occupied_cells_are_zero():
 def test_tortuosity_of_a_detour():
     path = np.array([START_XY, (-1.25, 8.0), GOAL_XY])
     expected = (np.hypot(1.0, 5.0) * 2) / 10.0
-    assert difficulty_metrics(walls_only(), path)[4] == pytest.approx(expected)
+    assert difficulty_metrics(open_field(), path)[4] == pytest.approx(expected)
 
 
 def test_no_route_gives_nan():
-    assert np.isnan(difficulty_metrics(walls_only(), np.zeros((0, 2)))).all()
+    assert np.isnan(difficulty_metrics(open_field(), np.zeros((0, 2)))).all()
 
 
 def test_harder_maps_score_harder():

@@ -17,12 +17,6 @@ from barn_nav.sim.lidar import footprint_collides_np, ray_circle_ranges_np
 BARN = Path(__file__).resolve().parents[2] / "shared" / "barn"
 
 
-def walls_only() -> np.ndarray:
-    grid = np.zeros((30, 30), bool)
-    grid[list(G.WALL_ROWS)] = True
-    return grid
-
-
 def random_task(seed: int, p: float = 0.15) -> np.ndarray:
     grid = np.random.default_rng(seed).random((30, 30)) < p
     grid[list(G.WALL_ROWS)] = True
@@ -62,7 +56,7 @@ def test_exact_scene_structure_and_start_pose():
 
 
 def test_qpos_is_world_pose():
-    model = mujoco.MjModel.from_xml_string(mjcf.compile_mjcf(walls_only()))
+    model = mujoco.MjModel.from_xml_string(mjcf.compile_mjcf(G.open_field()))
     data = mujoco.MjData(model)
     for x, y, yaw in [(-1.0, 2.0, 0.3), (-3.5, 7.25, -2.9), (0.0, 0.0, 0.0)]:
         data.qpos[:] = (x, y, yaw)
@@ -77,7 +71,7 @@ def test_qpos_is_world_pose():
 
 def test_beam_sites_follow_sim_config():
     sim = SimConfig(num_beams=9, fov_deg=180.0, max_range=6.0, laser_offset=(0.1, 0.02, 0.25))
-    model = mujoco.MjModel.from_xml_string(mjcf.compile_mjcf(walls_only(), sim))
+    model = mujoco.MjModel.from_xml_string(mjcf.compile_mjcf(G.open_field(), sim))
     assert model.nsensor == 9
     np.testing.assert_allclose(model.sensor_cutoff, 6.0)
     data = mujoco.MjData(model)
@@ -142,7 +136,7 @@ def test_slot_scene_layout():
 
 
 def test_slot_positions_fill_in_row_major_order():
-    grid = walls_only()
+    grid = G.open_field()
     grid[3, 7] = grid[1, 2] = grid[28, 29] = True
     out = mjcf.slot_positions(grid, 5)
     centres = G.cell_centers()
@@ -153,11 +147,11 @@ def test_slot_positions_fill_in_row_major_order():
 
 
 def test_slot_task_errors():
-    grid = walls_only()
+    grid = G.open_field()
     grid[1:5] = True  # 120 interior cells
     with pytest.raises(TaskError, match=r"120 occupied interior cells.*100 obstacle slots.*sim.max_interior_obstacles"):
         mjcf.slot_positions(grid, 100)
-    no_wall = walls_only()
+    no_wall = G.open_field()
     no_wall[29, 4] = False
     with pytest.raises(TaskError, match="side-wall"):
         mjcf.slot_positions(no_wall, 10)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from barn_nav.geometry import CSPACE_RADIUS, FIELD_X0, FIELD_Y0, GOAL_XY, START_XY, scene_cylinders
+from barn_nav.geometry import CSPACE_RADIUS, FIELD_X0, FIELD_Y0, GOAL_XY, START_XY, open_field, scene_cylinders
 from barn_nav.maps.generator import cellular_automaton
 from barn_nav.maps.paths import (
     ENTRY_ROW,
@@ -20,12 +20,6 @@ from barn_nav.maps.paths import (
 )
 
 BARN = Path(__file__).resolve().parents[2] / "shared" / "barn"
-
-
-def walls_only() -> np.ndarray:
-    grid = np.zeros((30, 30), bool)
-    grid[[0, 29]] = True
-    return grid
 
 
 def clearance(path: np.ndarray, centres: np.ndarray) -> float:
@@ -80,13 +74,13 @@ def test_has_route_and_shortest_paths_agree(random_grids):
 
 
 def test_empty_field_is_the_straight_line():
-    lengths, paths = shortest_paths(walls_only())
+    lengths, paths = shortest_paths(open_field())
     assert lengths[0] == pytest.approx(10.0, abs=1e-9)
     assert len(paths[0]) == 2
 
 
 def test_single_cylinder_detour_matches_closed_form():
-    grid = walls_only()
+    grid = open_field()
     grid[14, 15] = True  # centre (-2.325, 7.425), 0.075 m left of the straight line
     centre = np.array([FIELD_X0 + 0.15 * 14, FIELD_Y0 + 0.15 * 15])
     s, g, rad = np.array(START_XY) - centre, np.array(GOAL_XY) - centre, CSPACE_RADIUS
@@ -101,7 +95,7 @@ def test_single_cylinder_detour_matches_closed_form():
 def test_gap_width(gap, passable):
     """A wall across the field with one gap of ``gap`` empty cells: 3 cells (0.6 m between
     centres > 2 x 0.29 m) let the robot through, 2 cells (0.45 m) do not."""
-    grid = walls_only()
+    grid = open_field()
     grid[:, 15] = True
     grid[12 : 12 + gap, 15] = False
     assert has_route(grid)[0] == passable
@@ -111,7 +105,7 @@ def test_gap_width(gap, passable):
 def test_diagonal_gap_is_passable():
     """A diagonal wall (r = c) with cylinders (12, 12) and (15, 15) 3 diagonal cells apart
     (0.636 m): the gap's midpoint lies off the lattice, on the half-lattice raster."""
-    grid = walls_only()
+    grid = open_field()
     diagonal = np.arange(1, 29)
     grid[diagonal, diagonal] = True
     assert not has_route(grid)[0]

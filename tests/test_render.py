@@ -19,14 +19,8 @@ SIM = SimConfig()
 START = np.array([*geo.START_XY, geo.START_YAW])
 
 
-def walls_only() -> np.ndarray:
-    grid = np.zeros((geo.GRID_SIZE, geo.GRID_SIZE), bool)
-    grid[list(geo.WALL_ROWS)] = True
-    return grid
-
-
 def wall_across() -> np.ndarray:
-    grid = walls_only()
+    grid = geo.open_field()
     grid[:, 10] = True
     return grid
 
@@ -34,7 +28,7 @@ def wall_across() -> np.ndarray:
 @pytest.fixture(scope="module")
 def task_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("tasks") / "two.npz"
-    ts = TaskSet.from_grids(np.stack([walls_only(), wall_across()]), names=["open", "blocked"])
+    ts = TaskSet.from_grids(np.stack([geo.open_field(), wall_across()]), names=["open", "blocked"])
     ts = ts.with_paths([np.array([[-2.25, 3.0], [-2.25, 13.0]]), np.zeros((0, 2))])
     ts.save(path)
     return path
@@ -89,20 +83,20 @@ def test_animate_rollout_writes_one_frame_per_pose(tmp_path):
     t = 4
     poses = np.stack([START + [0.0, 0.3 * k, 0.0] for k in range(t)])
     lidars = np.full((t, SIM.num_beams), 3.0)
-    out = render.animate_rollout(walls_only(), poses, lidars, tmp_path / "roll.gif", fps=5, sim=SIM)
+    out = render.animate_rollout(geo.open_field(), poses, lidars, tmp_path / "roll.gif", fps=5, sim=SIM)
     frames = iio.imread(out, index=None)
     assert frames.shape[0] == t
     assert not np.array_equal(frames[0], frames[-1])  # the robot moved
     with pytest.raises(ValueError, match="scans"):
-        render.animate_rollout(walls_only(), poses, lidars[:2], tmp_path / "bad.gif")
+        render.animate_rollout(geo.open_field(), poses, lidars[:2], tmp_path / "bad.gif")
     with pytest.raises(ValueError, match=".gif or .mp4"):
-        render.animate_rollout(walls_only(), poses, None, tmp_path / "roll.avi")
+        render.animate_rollout(geo.open_field(), poses, None, tmp_path / "roll.avi")
 
 
 @pytest.mark.skipif(importlib.util.find_spec("imageio_ffmpeg") is not None, reason="imageio-ffmpeg is installed")
 def test_mp4_without_ffmpeg_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="imageio-ffmpeg"):
-        render.animate_rollout(walls_only(), START[None], None, tmp_path / "roll.mp4")
+        render.animate_rollout(geo.open_field(), START[None], None, tmp_path / "roll.mp4")
 
 
 def test_cli_render_scene(task_file, tmp_path, capsys):

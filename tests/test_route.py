@@ -16,15 +16,9 @@ from barn_nav.sim import make_backend, route
 from barn_nav.sim.config import RewardConfig, SimConfig
 
 
-def walls_only() -> np.ndarray:
-    grid = np.zeros((30, 30), bool)
-    grid[list(G.WALL_ROWS)] = True
-    return grid
-
-
 def gated_wall() -> np.ndarray:
     """A wall across the field at y = 6.675 m with one opening at x = -3.825 .. -3.675 m (left)."""
-    grid = walls_only()
+    grid = G.open_field()
     grid[:, 10] = True
     grid[3:7, 10] = False  # cells r = 3..6 free; the robot's centre fits through r = 4, 5
     return grid
@@ -49,7 +43,7 @@ def test_route_from_start_matches_the_planner_on_real_maps():
 
 
 def test_open_field_route_is_the_straight_line():
-    field = route.route_field(walls_only()[None], np)
+    field = route.route_field(G.open_field()[None], np)
     points = np.array([[-2.25, 3.0], [-2.25, 8.0], [-1.0, 10.0]])
     euclid = np.hypot(points[:, 0] - G.GOAL_XY[0], points[:, 1] - G.GOAL_XY[1])
     got = route.route_distance(np.repeat(field, 3, 0), points, np)
@@ -58,7 +52,7 @@ def test_open_field_route_is_the_straight_line():
 
 
 def test_numpy_and_jax_fields_agree():
-    grids = np.stack([walls_only(), gated_wall(), default_taskset().grids[7]])
+    grids = np.stack([G.open_field(), gated_wall(), default_taskset().grids[7]])
     field_np = route.route_field(grids, np)
     field_jax = np.asarray(jax.jit(lambda g: route.route_field(g, jnp))(jnp.asarray(grids)))
     assert field_jax.dtype == np.float32
@@ -81,7 +75,7 @@ def test_route_leads_sideways_to_the_opening():
 
 
 def test_unreachable_cells_get_the_cap():
-    grid = walls_only()
+    grid = G.open_field()
     grid[:, 10] = True  # no opening: nothing below the wall reaches the goal
     field = route.route_field(grid[None], np)
     assert route.route_distance(field, np.array([G.START_XY]), np)[0] == pytest.approx(route.UNREACHABLE)

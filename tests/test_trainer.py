@@ -11,8 +11,6 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from barn_nav.maps.generator import generate_taskset
-from barn_nav.maps.paths import shortest_paths
 from barn_nav.sim.config import RewardConfig, SimConfig
 from gcl.cli.train import compose_config
 from gcl.errors import UserError
@@ -24,17 +22,6 @@ TINY = [
     "trainer.progress_bar=false", "trainer.torch_threads=1", "trainer.snapshot_tasks=2",
     "ppo.minibatch_size=12", "ppo.epochs=2", "model.conv_channels=[4]", "model.hidden=[32]",
 ]
-
-
-@pytest.fixture(scope="module")
-def taskset_path(tmp_path_factory):
-    """24 generated routable maps (16 train, 8 test) with path lengths, as a task file."""
-    ts = generate_taskset(seed=0, n_per_pair=2, with_metrics=False)
-    lengths, paths = shortest_paths(ts.grids)
-    ts = ts.with_paths(paths)
-    ts.path_length = lengths.astype(np.float32)
-    ts.split = np.where(np.arange(len(ts)) % 3 == 2, 1, 0).astype(np.int8)
-    return ts.save(tmp_path_factory.mktemp("tasks") / "tasks.npz")
 
 
 def tiny_cfg(taskset_path, *overrides):

@@ -50,6 +50,18 @@ ROBOT_HALF_WIDTH: float = ROBOT_WIDTH / 2
 CSPACE_RADIUS: float = ROBOT_HALF_WIDTH + CYLINDER_RADIUS
 
 
+def with_walls(grid: np.ndarray) -> np.ndarray:
+    """A copy of task grids ``[..., 30, 30]`` bool with the side-wall rows ``WALL_ROWS`` filled."""
+    grid = np.array(grid, dtype=bool)
+    grid[..., list(WALL_ROWS), :] = True
+    return grid
+
+
+def open_field() -> np.ndarray:
+    """The task with nothing but the two side walls, ``[30, 30]`` bool: the straight drive is free."""
+    return with_walls(np.zeros((GRID_SIZE, GRID_SIZE), bool))
+
+
 def cell_centers() -> np.ndarray:
     """World (x, y) of every lattice cell centre, shape ``[30, 30, 2]`` (metres)."""
     r, c = np.meshgrid(np.arange(GRID_SIZE), np.arange(GRID_SIZE), indexing="ij")

@@ -211,7 +211,7 @@ def _check_corridor(path: Path, xy: np.ndarray, rules: WorldRules) -> None:
 def _field_grid(path: Path, xy: np.ndarray, rules: WorldRules) -> np.ndarray:
     grid = np.zeros((geo.GRID_SIZE, geo.GRID_SIZE), dtype=bool)
     if not len(xy):
-        return _with_walls(grid)
+        return geo.with_walls(grid)
     rc = geo.world_to_cell(xy)
     inside = ((rc >= 0) & (rc < geo.GRID_SIZE)).all(1)
     if not inside.all():
@@ -224,7 +224,7 @@ def _field_grid(path: Path, xy: np.ndarray, rules: WorldRules) -> np.ndarray:
     grid[rc[:, 0], rc[:, 1]] = True
     if not grid[list(geo.WALL_ROWS)].all():
         warnings.warn(f"{path}: the wall rows r = 0 and r = 29 are incomplete; they are filled", stacklevel=4)
-    return _with_walls(grid)
+    return geo.with_walls(grid)
 
 
 def _read_published_path(world: Path) -> np.ndarray | None:
@@ -305,7 +305,7 @@ def _read_rosmap(path: Path, rules: RosmapRules = ROSMAP_RULES) -> np.ndarray:
         p = values / maxval if meta["negate"] else (maxval - values) / maxval
         occupied = p > meta["occupied_thresh"]
     grid = _resample_to_lattice(occupied, meta["resolution"], meta["origin"], rules)
-    return _with_walls(grid)
+    return geo.with_walls(grid)
 
 
 def _read_rosmap_yaml(path: Path) -> dict:
@@ -547,7 +547,7 @@ def _read_mesh(path: Path, height: float, rules: MeshRules = MESH_RULES) -> np.n
     grid = np.zeros((geo.GRID_SIZE, geo.GRID_SIZE), dtype=bool)
     for b, idx in zip(ids, np.split(order, first[1:])):
         grid |= _rasterize_section(np.asarray(segments)[idx, :, :2], solid=bool(closed[b]), rules=rules)
-    return _with_walls(grid)
+    return geo.with_walls(grid)
 
 
 def _rasterize_section(segments: np.ndarray, solid: bool, rules: MeshRules) -> np.ndarray:
@@ -594,12 +594,6 @@ def _existing_files(paths: Sequence[PathLike], kind: str) -> list[Path]:
         if not path.is_file():
             raise TaskError(f"{path}: no such {kind} file")
     return files
-
-
-def _with_walls(grid: np.ndarray) -> np.ndarray:
-    grid = grid.copy()
-    grid[list(geo.WALL_ROWS)] = True
-    return grid
 
 
 def _one_line(exc: BaseException) -> str:

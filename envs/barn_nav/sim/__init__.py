@@ -34,7 +34,8 @@ from barn_nav.sim.config import RewardConfig, SimConfig  # noqa: E402
 
 BACKENDS = {"mjx": "barn_nav.sim.mjx_backend:MjxBackend", "mujoco": "barn_nav.sim.mujoco_backend:MujocoBackend"}
 
-__all__ = ["BACKENDS", "STATE_KEYS", "RewardConfig", "SimConfig", "check_action", "check_reset_args", "make_backend"]
+__all__ = ["BACKENDS", "STATE_KEYS", "RewardConfig", "SimConfig", "check_action", "check_reset_args", "check_state_keys",
+           "make_backend"]
 
 
 def make_backend(name: str, num_envs: int, sim: SimConfig | None = None, reward: RewardConfig | None = None,
@@ -73,6 +74,15 @@ def check_reset_args(mask, grids, num_envs: int, num_slots: int, name: str) -> N
     if not isinstance(grids, torch.Tensor) or grids.dtype != torch.bool or tuple(grids.shape) != want:
         raise TaskError(f"{name}.reset: grids must be a bool tensor of shape {list(want)}, got {_describe(grids)}")
     check_slot_tasks(mask.to(grids.device), grids, num_slots, source=f"{name}.reset")
+
+
+def check_state_keys(state, name: str) -> None:
+    """Raise ``TaskError`` unless a ``set_state`` dict holds every key of :data:`STATE_KEYS`."""
+    from barn_nav.maps.taskset import TaskError
+
+    missing = [k for k in STATE_KEYS if k not in state]
+    if missing:
+        raise TaskError(f"{name}.set_state: missing keys {', '.join(missing)}")
 
 
 def check_action(action, num_envs: int, name: str) -> None:

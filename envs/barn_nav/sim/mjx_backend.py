@@ -37,7 +37,7 @@ from mujoco import mjx
 from barn_nav import geometry as G
 from barn_nav import mjcf
 from barn_nav.maps.taskset import TaskError
-from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, lidar, route, rules
+from barn_nav.sim import check_action, check_reset_args, check_state_keys, lidar, route, rules
 from barn_nav.sim.config import RewardConfig, SimConfig
 
 
@@ -521,9 +521,7 @@ class MjxBackend:
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes)."""
-        missing = [k for k in STATE_KEYS if k not in state]
-        if missing:
-            raise TaskError(f"{self.name}.set_state: missing keys {', '.join(missing)}")
+        check_state_keys(state, self.name)
         fields = {}
         for key, current in self.state._asdict().items():
             if key == "route_field":

@@ -21,7 +21,7 @@ import torch
 from barn_nav import geometry as G
 from barn_nav import mjcf
 from barn_nav.maps.taskset import TaskError
-from barn_nav.sim import STATE_KEYS, check_action, check_reset_args, route, rules
+from barn_nav.sim import check_action, check_reset_args, check_state_keys, route, rules
 from barn_nav.sim.config import RewardConfig, SimConfig
 
 #: tasks whose route fields a ``MujocoBackend`` keeps (about 110 KB each)
@@ -200,9 +200,7 @@ class MujocoBackend:
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes)."""
-        missing = [k for k in STATE_KEYS if k not in state]
-        if missing:
-            raise TaskError(f"{self.name}.set_state: missing keys {', '.join(missing)}")
+        check_state_keys(state, self.name)
         for key, dtype in _STATE_DTYPES.items():
             value = np.array(torch.as_tensor(state[key]).cpu().numpy(), dtype=dtype)
             if value.shape != getattr(self, key).shape:

@@ -1,0 +1,20 @@
+"""Fixtures shared by the test modules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from barn_nav.maps.generator import generate_taskset
+from barn_nav.maps.paths import shortest_paths
+
+
+@pytest.fixture(scope="session")
+def taskset_path(tmp_path_factory):
+    """24 generated routable maps (16 train, 8 test) with path lengths, as a task file."""
+    ts = generate_taskset(seed=0, n_per_pair=2, with_metrics=False)
+    lengths, paths = shortest_paths(ts.grids)
+    ts = ts.with_paths(paths)
+    ts.path_length = lengths.astype(np.float32)
+    ts.split = np.where(np.arange(len(ts)) % 3 == 2, 1, 0).astype(np.int8)
+    return ts.save(tmp_path_factory.mktemp("tasks") / "tasks.npz")
