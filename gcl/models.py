@@ -28,6 +28,8 @@ from torch import nn
 from torch.nn import functional as F
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
+from gcl.errors import settings_from_mapping
+
 #: observation keys the networks read, in argument order
 OBS_KEYS: tuple[str, str, str] = ("lidar", "goal", "velocity")
 
@@ -57,13 +59,7 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, cfg) -> "ModelConfig":
         """Build from a mapping (e.g. an OmegaConf node); lists become tuples, unknown keys raise."""
-        cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            from gcl.errors import UserError
-
-            raise UserError(f"model config: unknown keys {', '.join(unknown)}")
-        return cls(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in cfg.items()})
+        return cls(**settings_from_mapping(cls, cfg, "model config"))
 
 
 class NavEncoder(nn.Module):

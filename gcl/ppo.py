@@ -23,7 +23,7 @@ from torchrl import compile_with_warmup
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from gcl.errors import UserError
+from gcl.errors import settings_from_mapping
 
 #: loss terms summed into the optimised loss (ClipPPOLoss output keys)
 LOSS_KEYS: tuple[str, ...] = ("loss_objective", "loss_critic", "loss_entropy")
@@ -71,11 +71,7 @@ class PPOConfig:
     @classmethod
     def from_dict(cls, cfg) -> "PPOConfig":
         """Build from a mapping (e.g. an OmegaConf node); unknown keys raise :class:`UserError`."""
-        cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise UserError(f"ppo config: unknown keys {', '.join(unknown)}")
-        return cls(**cfg)
+        return cls(**settings_from_mapping(cls, cfg, "ppo config"))
 
 
 class PPOAgent:

@@ -38,7 +38,7 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
 
-from gcl.errors import UserError
+from gcl.errors import UserError, settings_from_mapping
 from gcl.ppo import PPOAgent, PPOConfig
 
 STATE_KINDS = ("history", "constant")
@@ -83,12 +83,7 @@ class TeacherConfig:
     @classmethod
     def from_dict(cls, cfg) -> "TeacherConfig":
         """Build from a mapping (e.g. the ``teacher`` node of a method config); unknown keys raise."""
-        cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise UserError(f"teacher config: unknown keys {', '.join(unknown)}")
-        if "hidden" in cfg:
-            cfg["hidden"] = tuple(cfg["hidden"])
+        cfg = settings_from_mapping(cls, cfg, "teacher config")
         if "ppo" in cfg:
             base = dataclasses.asdict(cls.ppo)
             base.update(dict(cfg["ppo"]))

@@ -41,7 +41,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
-from gcl.errors import UserError
+from gcl.errors import UserError, settings_from_mapping
 from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task_splits
 from gcl.logging import RunLogger
 from gcl.models import ModelConfig, make_agent_modules
@@ -81,11 +81,7 @@ class CompileConfig:
     @classmethod
     def from_dict(cls, cfg, device: torch.device) -> "CompileConfig":
         """Build and check a ``compile`` block for a run on ``device``; bad values raise :class:`UserError`."""
-        cfg = dict(cfg or {})
-        unknown = sorted(set(cfg) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise UserError(f"compile config: unknown keys {', '.join(unknown)}")
-        out = cls(**cfg)
+        out = cls(**settings_from_mapping(cls, cfg, "compile config"))
         if out.mode is not None and out.mode not in cls.MODES:
             raise UserError(f"compile.mode must be null or one of {', '.join(cls.MODES)}; got {out.mode!r}")
         backends = torch.compiler.list_backends(exclude_tags=())
