@@ -123,7 +123,8 @@ def test_parity_hand_made_tasks(backends):
     assert a["reward"][0] > 10 and a["goal"][0, 0] < G.GOAL_RADIUS
     a, b = outs[collision_step]
     assert a["reward"][1] < -9
-    assert (last_a["step_count"] == STEPS).all()
+    # a finished episode stays where it ended: its step count stops at its last step
+    assert last_a["step_count"].tolist() == [done.get(i, STEPS) for i in range(N)]
 
 
 def test_parity_default_tasks(backends):

@@ -183,6 +183,19 @@ def test_forward_reaches_goal_and_wall_collides(env):
     assert at_done["reward"][1] < 0
 
 
+def test_a_finished_episode_stays_where_it_ended_until_reset(env):
+    td = reset_with(env, POOL[[EMPTY, WALL, EMPTY]])
+    roll = drive(env, td, FORWARD, 60)["next"]  # every episode ends by step ~40 (success / collision)
+    first = roll["done"][..., 0].int().argmax(1)
+    for i in range(N):
+        after = roll[i, first[i]:]  # the done step and every step after it
+        for key in ("pose", "lidar", "velocity", "goal", "success", "collision", "progress", "path_length",
+                    "step_count", "done", "terminated", "truncated"):
+            assert (after[key] == after[key][:1]).all(), (i, key)
+        assert (after["reward"][1:] == 0).all()
+    assert roll["success"][[0, 2], -1].all() and roll["collision"][1, -1] and not roll["success"][1, -1]
+
+
 def test_step_and_maybe_reset_restarts_finished_envs(env):
     td = reset_with(env, POOL[[WALL, WALL, WALL]])
     for _ in range(30):

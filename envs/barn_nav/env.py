@@ -32,7 +32,10 @@ result: evaluation and curricula read them from the rollout directly.
 Action: ``[N, 2]`` commanded (v m/s, w rad/s), bounded by the
 :class:`~barn_nav.sim.config.SimConfig` limits. Actions outside the spec raise
 ``ValueError`` (there is no silent clipping). Reward ``[N, 1]``; ``done``,
-``terminated`` (goal or collision) and ``truncated`` (time limit) ``[N, 1]``.
+``terminated`` (goal or collision) and ``truncated`` (time limit) ``[N, 1]``. An env whose
+episode has ended and that is stepped again without a reset stays where it ended: same
+observation and outcomes, ``done`` still set, reward 0 (evaluation steps a batch until every
+env has finished once; the ``mujoco`` backend skips the finished envs' simulation).
 
 Reset: the reset tensordict may carry ``_reset`` (``[N, 1]`` bool, which envs
 to reset) and ``task`` (``[N, 30, 30]`` bool). For an env being reset, an

@@ -256,26 +256,31 @@ class MjxSim:
     def step(self, state: SimState, action) -> tuple[SimState, dict]:
         """One control step for every env: ``action [N, 2]`` = commanded (v, w).
 
-        Returns the new state and the outputs (see :meth:`observe`, plus ``reward``).
+        Envs whose episode is over (:func:`~barn_nav.sim.rules.episode_over`) stay as they are,
+        with reward 0. Returns the new state and the outputs (see :meth:`observe`, plus ``reward``).
         """
         sim = self.sim
         command = rules.clip_command(action.astype(jnp.float32), sim, jnp)
         pose, velocity, odometer = state.pose, state.velocity, state.path_length
+        over = rules.episode_over(state.success, state.collision, state.step_count, sim, jnp)  # frozen envs
         hit = jnp.zeros(pose.shape[0], bool)
         for _ in range(sim.substeps):
             new = rules.substep(pose, velocity, odometer, command, sim, jnp)
-            pose, velocity, odometer = (jnp.where(hit.reshape(-1, *([1] * (a.ndim - 1))), a, b)
+            keep = hit | over
+            pose, velocity, odometer = (jnp.where(keep.reshape(-1, *([1] * (a.ndim - 1))), a, b)
                                         for a, b in zip((pose, velocity, odometer), new))
-            hit = hit | self.collides(pose, state.obstacles)
-        step_count = state.step_count + 1
+            hit = hit | (self.collides(pose, state.obstacles) & ~over)
+        step_count = jnp.where(over, state.step_count, state.step_count + 1)
         out = rules.episode_step(state.pose, pose, hit, step_count, state.start_distance, sim, self.reward, jnp,
                                  prev_route=self.route_distance(state, state.pose),
                                  route=self.route_distance(state, pose))
         new_state = SimState(pose=pose, velocity=velocity, obstacles=state.obstacles, step_count=step_count,
                              path_length=odometer, start_distance=state.start_distance,
-                             success=out["success"], collision=hit, lidar=self.scan(pose, state.obstacles),
+                             success=jnp.where(over, state.success, out["success"]),
+                             collision=jnp.where(over, state.collision, hit),
+                             lidar=jnp.where(over[:, None], state.lidar, self.scan(pose, state.obstacles)),
                              route_field=state.route_field)
-        return new_state, self.observe(new_state, out["reward"])
+        return new_state, self.observe(new_state, jnp.where(over, 0.0, out["reward"]))
 
     def observe(self, state: SimState, reward=None) -> dict:
         """The backend outputs of a state (``reward`` defaults to zeros)."""

@@ -167,29 +167,34 @@ class MujocoBackend:
         return self._outputs()
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
-        """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
+        """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits.
+
+        Envs whose episode is over are skipped (no collision test, no scan) and keep their state.
+        """
         check_action(action, self.num_envs, self.name)
         # float32 command, exactly what the mjx backend sees, then float64 from here on
         command = rules.clip_command(action.detach().cpu().numpy().astype(np.float32).astype(np.float64),
                                      self.sim, np)
         prev_pose = self.pose.copy()
         prev_route = self._route_distance(prev_pose)
+        over = rules.episode_over(self.success, self.collision, self.step_count, self.sim, np)  # frozen envs
         hit = np.zeros(self.num_envs, bool)
         for _ in range(self.sim.substeps):
             pose, velocity, odometer = rules.substep(self.pose, self.velocity, self.path_length, command, self.sim, np)
-            moving = ~hit
+            moving = ~hit & ~over
             self.pose[moving], self.velocity[moving] = pose[moving], velocity[moving]
             self.path_length[moving] = odometer[moving]
             for i in np.flatnonzero(moving):
                 hit[i] = self._collides(i)
-        self.step_count += 1
+        self.step_count[~over] += 1
         out = rules.episode_step(prev_pose, self.pose, hit, self.step_count, self.start_distance,
                                  self.sim, self.reward, np, prev_route=prev_route,
                                  route=self._route_distance(self.pose))
-        self.success, self.collision = out["success"], hit
-        for i in range(self.num_envs):
+        self.success = np.where(over, self.success, out["success"])
+        self.collision = np.where(over, self.collision, hit)
+        for i in np.flatnonzero(~over):
             self._scan(i)
-        return self._outputs(out["reward"])
+        return self._outputs(np.where(over, 0.0, out["reward"]))
 
     # --------------------------------------------------------------- checkpoint
     def get_state(self) -> dict[str, torch.Tensor]:

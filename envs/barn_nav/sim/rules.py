@@ -18,6 +18,10 @@ Physical model (and its simplifications):
 * Collision is tested at every substep; the control step ends at the first colliding substep
   (pose, velocity and odometer stay there). Success is tested once per control step, on the
   final pose: the robot centre within ``GOAL_RADIUS`` of the goal and no collision.
+* An env whose episode has ended (goal, collision or time limit, :func:`episode_over`) and is
+  stepped again without a reset does not move: its pose, velocity, odometer, step count,
+  outcomes and scan stay where the episode ended, and its reward is 0. (Evaluation steps a
+  batch until every env has finished once; the CPU backend then skips the finished envs' work.)
 * Progress (the episode outcome, BARN's navigation progress) is the fraction of the start-goal
   Euclidean distance covered, ``clip(1 - d_goal / d_start, 0, 1)``, on the current pose (not
   forced to 1 on success). The progress *reward* differentiates the route distance by default
@@ -82,6 +86,11 @@ def goal_observation(pose, xp):
     distance = xp.sqrt(dx * dx + dy * dy)
     bearing = wrap_angle(xp.arctan2(dy, dx) - pose[:, 2], xp)
     return xp.stack([distance, bearing], axis=-1)
+
+
+def episode_over(success, collision, step_count, sim: SimConfig, xp):
+    """``[N]`` bool: the episode has ended (goal, collision or time limit) and waits for a reset."""
+    return success | collision | (step_count >= sim.max_steps)
 
 
 def episode_step(prev_pose, pose, collided, step_count, start_distance,
