@@ -162,21 +162,36 @@ def summarize(outcomes: Mapping[str, torch.Tensor], control_dt: float) -> dict[s
 
 
 # ---------------------------------------------------------------- evaluation
+#: metrics of the per-difficulty table (a subset of :data:`METRIC_NAMES`)
+GROUP_METRICS: tuple[str, ...] = ("success_rate", "progress", "barn_score", "collision_rate", "timeout_rate")
+
+
+def _finite_or_none(summary: Mapping[str, float]) -> dict[str, float | None]:
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in summary.items()}
+
+
 @dataclasses.dataclass
 class EvalResult:
-    """Summary metrics plus the per-episode outcomes they came from."""
+    """Summary metrics plus the per-episode outcomes they came from.
+
+    ``by_fill_prob`` holds the same summary per generator fill probability ``p`` (keys like
+    ``"0.15"``), BARN's difficulty knob; it is empty when the maps were not generated (imported
+    worlds have no ``p``).
+    """
 
     split: str
     policy: str
     episodes_per_map: int
     summary: dict[str, float]
     episodes: dict[str, list]
+    by_fill_prob: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> str:
-        clean = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in self.summary.items()}
         return json.dumps(
             {"split": self.split, "policy": self.policy, "episodes_per_map": self.episodes_per_map,
-             "summary": clean, "episodes": self.episodes},
+             "summary": _finite_or_none(self.summary),
+             "by_fill_prob": {p: _finite_or_none(s) for p, s in self.by_fill_prob.items()},
+             "episodes": self.episodes},
             indent=2,
         )
 
@@ -185,6 +200,12 @@ class EvalResult:
                f"{self.episodes_per_map} per map), policy `{self.policy}`\n\n"
         rows = ["| Metric | Value |", "|---|---:|"]
         rows += [f"| {name} | {self.summary[key]:.2f} |" for key, name in METRIC_NAMES.items()]
+        if self.by_fill_prob:
+            rows += ["", "By generator fill probability p (BARN's difficulty):", "",
+                     "| p | Episodes | " + " | ".join(METRIC_NAMES[k] for k in GROUP_METRICS) + " |",
+                     "|---:|---:|" + "---:|" * len(GROUP_METRICS)]
+            rows += [f"| {p} | {s['episodes']} | " + " | ".join(f"{s[k]:.2f}" for k in GROUP_METRICS) + " |"
+                     for p, s in self.by_fill_prob.items()]
         return head + "\n".join(rows) + "\n"
 
     def save(self, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
@@ -269,4 +290,10 @@ def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str 
     summary = summarize(outcomes, base.sim.control_dt)
     names = np.repeat(np.asarray(tasks.names), episodes_per_map).tolist()
     episodes = {"map": names, **{k: v.tolist() for k, v in outcomes.items()}}
-    return EvalResult(split, policy_name, episodes_per_map, summary, episodes)
+    by_fill_prob = {}
+    fill = np.repeat(np.asarray(tasks.fill_prob, np.float64), episodes_per_map)
+    if np.isfinite(fill).all():
+        for p in np.unique(fill.round(3)):
+            rows = torch.as_tensor(fill.round(3) == p)
+            by_fill_prob[f"{p:g}"] = summarize({k: v[rows] for k, v in outcomes.items()}, base.sim.control_dt)
+    return EvalResult(split, policy_name, episodes_per_map, summary, episodes, by_fill_prob)

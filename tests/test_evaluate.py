@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -96,6 +97,22 @@ def test_random_policy_evaluation_plays_each_map_once_per_episode():
     assert ends.all()
     assert 0.0 <= s["progress"] <= 100.0 and s["success_rate"] == 0.0  # 10 m in 4.5 s is out of reach
     assert "| Task Success (%) |" in result.to_markdown()
+    # per difficulty p: the groups partition the episodes and average back to the summary
+    groups = result.by_fill_prob
+    assert set(groups) == {f"{p:g}" for p in np.unique(ts.fill_prob.round(3))}
+    assert sum(g["episodes"] for g in groups.values()) == 8
+    assert sum(g["episodes"] * g["progress"] for g in groups.values()) / 8 == pytest.approx(s["progress"])
+    assert f"| {next(iter(groups))} | " in result.to_markdown()
+    env.close()
+
+
+def test_imported_maps_have_no_difficulty_groups():
+    ts = small_taskset()[:2]
+    ts.fill_prob = np.full(2, np.nan, np.float32)  # as for imported BARN worlds
+    env = make_base_env({"backend": "mujoco", "sim": {"time_limit_s": 1.5}}, num_envs=2, tasks=ts.grids, seed=0)
+    result = evaluate(RandomPolicy(env.action_spec), env, ts)
+    assert result.by_fill_prob == {} and "fill probability" not in result.to_markdown()
+    assert json.loads(result.to_json())["by_fill_prob"] == {}
     env.close()
 
 
