@@ -134,6 +134,29 @@ def test_parity_default_tasks(backends):
     assert_parity(run_both(backends, grids, straight_then_random(1)), grids)
 
 
+def test_mujoco_lidar_equals_the_rangefinder_sensors_reading_for_reading(backends):
+    _, mj = backends
+    grids = default_tasks() if default_tasks() is not None else hand_made_tasks()
+    mj.reset(torch.ones(N, dtype=torch.bool), grids)
+    rng = np.random.default_rng(0)
+    max_range = mj.sim.max_range
+    for _ in range(5):  # poses in the corridor and across the field, any heading
+        mj.pose[:] = np.column_stack([rng.uniform(-4.3, -0.2, N), rng.uniform(1.0, 11.0, N), rng.uniform(-np.pi, np.pi, N)])
+        for i in range(N):
+            mj._scan(i)
+            sensor = mj.sensor_ranges(i)
+            np.testing.assert_array_equal(mj.lidar[i], np.where(sensor < 0, max_range, np.minimum(sensor, max_range)))
+            assert (sensor >= 0).sum() > 100  # the field and walls are in sight
+            # and both are the exact 2D ray-circle ranges (float64 twin of the mjx lidar)
+            pose, sim = mj.pose[i], mj.sim
+            ox, oy, _ = sim.laser_offset
+            c, s_ = np.cos(pose[2]), np.sin(pose[2])
+            origin = pose[None, :2] + [[ox * c - oy * s_, ox * s_ + oy * c]]
+            exact = ray_circle_ranges_np(origin, pose[None, 2], G.scene_cylinders(grids[i].numpy()),
+                                               sim.beam_angles(), G.CYLINDER_RADIUS, max_range)[0]
+            assert np.abs(mj.lidar[i] - exact).max() < 1e-6
+
+
 def test_partial_reset_keeps_other_envs(backends):
     for backend in backends:
         grids = hand_made_tasks()

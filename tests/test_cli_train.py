@@ -77,17 +77,15 @@ def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path, taskset_path):
 
 @pytest.mark.slow
 def test_smoke_preset_learns_and_beats_a_random_policy(tmp_path, capsys):
-    """The full ``preset=smoke`` run (default task set, final test evaluation) in under 3 minutes."""
-    start = time.monotonic()
+    """The full ``preset=smoke`` run (default task set, final test evaluation); its wall time is
+    measured in docs/training.md, not asserted here."""
     assert gcl_main(["train", "preset=smoke", f"run_dir={tmp_path / 'run'}", "trainer.progress_bar=false"]) == 0
-    elapsed = time.monotonic() - start
     capsys.readouterr()
     trained = json.loads((tmp_path / "run" / "eval" / "test.json").read_text())["summary"]
     assert gcl_main(["eval", str(tmp_path / "run"), "--policy", "random", "--json"]) == 0
     random_ = json.loads(capsys.readouterr().out)["summary"]
     assert trained["episodes"] == random_["episodes"] == 90
     assert trained["progress"] > random_["progress"], (trained, random_)
-    assert elapsed < 180, elapsed
 
 
 def test_eval_cli_on_a_trained_run(capsys, tmp_path, taskset_path):

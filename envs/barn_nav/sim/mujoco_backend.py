@@ -2,14 +2,17 @@
 
 The reference implementation of the ``mjx`` backend's shortcuts: the same motion and episode
 rules (:mod:`barn_nav.sim.rules`, numpy float64), but collision from MuJoCo's own contacts
-(chassis box vs cylinder, penetration ``dist < 0``) at every substep and the lidar from the
-model's native rangefinder sensors (no hit -> ``max_range``).
+(chassis box vs cylinder, penetration ``dist < 0``) at every substep and the lidar from
+MuJoCo's own ray caster (no hit -> ``max_range``).
 
 Each env owns a copy of the slot scene whose obstacle slots sit where its task puts them
 (``model.geom_pos``) and an ``MjData`` whose ``qpos`` is the integrated pose. Per substep:
-``mj_kinematics`` + ``mj_collision``; per control step: ``mj_sensorPos`` (the rangefinders) at
-the final pose. No ``mj_step``: the base is driven kinematically, there are no dynamics.
-CPU only; tensors in and out are CPU torch tensors.
+``mj_kinematics`` + ``mj_collision``; per control step, at the final pose: the 720 rays of the
+model's rangefinder sites in one ``mj_multiRay`` call. That is what the rangefinder sensors
+compute (one ``mj_ray`` per site from the site along its z axis, excluding the site's body),
+batched: the readings are identical to ``mj_sensorPos``'s (tested) at about a third of the
+cost. No ``mj_step``: the base is driven kinematically, there are no dynamics. CPU only; tensors
+in and out are CPU torch tensors.
 """
 
 from __future__ import annotations
@@ -60,6 +63,16 @@ class MujocoBackend:
         self._chassis = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_GEOM, mjcf.CHASSIS_GEOM)
         self._beams = np.flatnonzero(base.sensor_type == mujoco.mjtSensor.mjSENS_RANGEFINDER)
         self._range_adr = base.sensor_adr[self._beams]
+        self._beam_sites = base.sensor_objid[self._beams]
+        self._laser_body = int(base.site_bodyid[self._beam_sites[0]])
+        scratch = mujoco.MjData(base)
+        mujoco.mj_kinematics(base, scratch)
+        if (base.site_bodyid[self._beam_sites] != self._laser_body).any() or \
+                np.ptp(scratch.site_xpos[self._beam_sites], axis=0).max() > 1e-12:
+            raise TaskError("mujoco backend: the rangefinder sites must share one body and one position "
+                            "(one laser), as assets/jackal.xml has them")
+        self._ray_geom = np.zeros(len(self._beams), np.int32)
+        self._ray_dist = np.zeros(len(self._beams))
         self.num_slots = len(self._slot_geoms)
         self.models = [base.__copy__() for _ in range(self.num_envs)]
         self.datas = [mujoco.MjData(m) for m in self.models]
@@ -123,13 +136,27 @@ class MujocoBackend:
         return bool(np.any(touches & (con.dist < 0)))
 
     def _scan(self, i: int) -> None:
-        """Rangefinders of env ``i`` at ``self.pose[i]`` into ``self.lidar[i]``."""
+        """Rangefinder rays of env ``i`` at ``self.pose[i]`` into ``self.lidar[i]`` (one ``mj_multiRay``)."""
+        m, d = self.models[i], self.datas[i]
+        d.qpos[:] = self.pose[i]
+        mujoco.mj_kinematics(m, d)
+        origin = d.site_xpos[self._beam_sites[0]]
+        directions = d.site_xmat[self._beam_sites][:, [2, 5, 8]]  # each site's z axis, world frame
+        mujoco.mj_multiRay(m, d, origin, directions.ravel(), None, 1, self._laser_body, self._ray_geom,
+                           self._ray_dist, None, len(self._beams), self.sim.max_range)
+        ranges = self._ray_dist
+        self.lidar[i] = np.where(ranges < 0, self.sim.max_range, np.minimum(ranges, self.sim.max_range))
+
+    def sensor_ranges(self, i: int) -> np.ndarray:
+        """Env ``i``'s rangefinder *sensor* readings at ``self.pose[i]`` (``mj_sensorPos``; -1: no hit).
+
+        What :meth:`_scan` reproduces with one ``mj_multiRay``; the tests compare the two.
+        """
         m, d = self.models[i], self.datas[i]
         d.qpos[:] = self.pose[i]
         mujoco.mj_kinematics(m, d)
         mujoco.mj_sensorPos(m, d)
-        ranges = d.sensordata[self._range_adr]
-        self.lidar[i] = np.where(ranges < 0, self.sim.max_range, np.minimum(ranges, self.sim.max_range))
+        return d.sensordata[self._range_adr].copy()
 
     # ------------------------------------------------------------------ episode
     def _outputs(self, reward=None) -> dict[str, torch.Tensor]:
