@@ -162,7 +162,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
 
     Each part is called once untimed, then ``reps`` times between device syncs. For ``mjx``:
-    the jitted JAX step alone, ``MjxBackend.step`` (adds DLPack), ``BarnNavEnv.step`` (adds
+    the jitted JAX step alone and its lidar scan, one footprint-collision substep and one
+    route-distance lookup (each jitted on its own), ``MjxBackend.step`` (adds DLPack), ``BarnNavEnv.step`` (adds
     TensorDicts), the whole ``step_and_maybe_reset``, a partial reset of 1/16 of the envs
     (with the route fields cached, which is the steady state of a fixed task pool), the jitted
     small-bucket ``reset_rows`` with cached and with computed route fields, and the cache
@@ -208,6 +209,16 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
 
         jax_action = mjx_mod.to_jax(action.contiguous())
         timed("jitted JAX step", lambda: sim._step(sim.state, jax_action))
+        import jax
+
+        core, state = sim.core, sim.state
+        scan, collides = jax.jit(core.scan), jax.jit(core.collides)
+        distance = jax.jit(core.route_distance)
+        # the pieces of the jitted step, each jitted alone (the step runs them fused)
+        timed("  lidar scan (1 per step)", lambda: scan(state.pose, state.obstacles))
+        timed(f"  footprint collision (1 of {core.sim.substeps} per step)",
+              lambda: collides(state.pose, state.obstacles))
+        timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
         size = mjx_mod._bucket(1, num_envs)
         count = max(1, num_envs // 16)
         mask = torch.zeros(num_envs, dtype=torch.bool, device=dev)
