@@ -163,7 +163,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
 
     Each part is called once untimed, then ``reps`` times between device syncs. For ``mjx``:
     the jitted JAX step alone and its lidar scan, one footprint-collision substep and one
-    route-distance lookup (each jitted on its own), ``MjxBackend.step`` (adds DLPack), ``BarnNavEnv.step`` (adds
+    route-distance lookup (each jitted on its own), a TorchRL partial reset of 1/16 of the envs
+    (``env.reset`` with ``_reset`` and their tasks), ``MjxBackend.step`` (adds DLPack), ``BarnNavEnv.step`` (adds
     TensorDicts), the whole ``step_and_maybe_reset``, a partial reset of 1/16 of the envs
     (with the route fields cached, which is the steady state of a fixed task pool), the jitted
     small-bucket ``reset_rows`` with cached and with computed route fields, and the cache
@@ -226,6 +227,11 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         grids = env.tasks[torch.arange(num_envs, device=dev) % len(env.tasks)]
         sim.reset(torch.ones(num_envs, dtype=torch.bool, device=dev), grids)  # their route fields are cached now
         timed(f"backend.reset of {count} envs", lambda: sim.reset(mask, grids))
+        from tensordict import TensorDict
+
+        given = TensorDict({"_reset": mask[:, None], "task": grids & mask[:, None, None]}, batch_size=[num_envs],
+                           device=dev)
+        timed(f"env.reset of {count} envs (TorchRL partial reset)", lambda: env.reset(given.clone()))
         rows = torch.full((size,), num_envs, dtype=torch.int32, device=dev)
         rows[:count] = torch.arange(count, dtype=torch.int32, device=dev)
         row_grids = grids[:size].contiguous()
