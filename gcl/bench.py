@@ -161,16 +161,16 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
                     tasks=None) -> list[PartTiming]:
     """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
 
-    Each part is called once untimed, then ``reps`` times between device syncs. For ``mjx``:
-    the jitted JAX step alone and its lidar scan, one footprint-collision substep and one
-    route-distance lookup (each jitted on its own), a TorchRL partial reset of 1/16 of the envs
-    (``env.reset`` with ``_reset`` and their tasks), ``MjxBackend.step`` (adds DLPack), ``BarnNavEnv.step`` (adds
-    TensorDicts), the whole ``step_and_maybe_reset``, a partial reset of 1/16 of the envs
-    (with the route fields cached, which is the steady state of a fixed task pool), the jitted
-    small-bucket ``reset_rows`` with cached and with computed route fields, and the cache
-    lookup. For ``mujoco``: the backend step, the env step and the whole call.
+    Each part is called once untimed, then ``reps`` times between device syncs. For every
+    backend: the whole ``step_and_maybe_reset``, ``BarnNavEnv.step`` and the backend's step.
+    For ``mjx`` also: the jitted JAX step, and jitted alone its lidar scan, one
+    footprint-collision substep and one route-distance lookup; a partial reset of 1/16 of the
+    envs, by the backend and by TorchRL (``env.reset`` with ``_reset`` and their tasks), with
+    the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
+    ``reset_rows`` with cached and with computed route fields; and the route-cache lookup.
     """
     import torch
+    from tensordict import TensorDict
 
     from barn_nav.env import BarnNavEnv
 
@@ -206,12 +206,12 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     timed("env.step (no reset)", lambda: env.step(td.clone(False).set("action", action)))
     timed("backend.step", lambda: sim.step(action))
     if backend == "mjx":
+        import jax
+
         from barn_nav.sim import mjx_backend as mjx_mod
 
         jax_action = mjx_mod.to_jax(action.contiguous())
         timed("jitted JAX step", lambda: sim._step(sim.state, jax_action))
-        import jax
-
         core, state = sim.core, sim.state
         scan, collides = jax.jit(core.scan), jax.jit(core.collides)
         distance = jax.jit(core.route_distance)
@@ -227,8 +227,6 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         grids = env.tasks[torch.arange(num_envs, device=dev) % len(env.tasks)]
         sim.reset(torch.ones(num_envs, dtype=torch.bool, device=dev), grids)  # their route fields are cached now
         timed(f"backend.reset of {count} envs", lambda: sim.reset(mask, grids))
-        from tensordict import TensorDict
-
         given = TensorDict({"_reset": mask[:, None], "task": grids & mask[:, None, None]}, batch_size=[num_envs],
                            device=dev)
         timed(f"env.reset of {count} envs (TorchRL partial reset)", lambda: env.reset(given.clone()))

@@ -8,10 +8,11 @@
 ``env`` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API and, in the
 same run (``--reference``, the default), the naive MJX reference of
 :mod:`gcl.bench`, each in a fresh process, for every ``--num-envs`` given; the
-table's last column is the env's speed over each row's at the same size. ``parts`` times the pieces of one env step one by one
-(JAX step, DLPack, TensorDicts, partial reset, route-field cache). ``train`` times
-whole iterations of a ``gcl train`` config (the same ``key=value`` overrides):
-collection, PPO update, curriculum.
+table's last column is the env's speed over each row's at the same size. ``parts``
+times the pieces of one env step one by one (JAX step and its lidar, collision and
+route lookup, DLPack, TensorDicts, partial resets, route-field cache). ``train``
+times whole iterations of a ``gcl train`` config (the same ``key=value``
+overrides): collection, PPO update, curriculum.
 See ``docs/benchmarks.md``.
 """
 
