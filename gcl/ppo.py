@@ -105,7 +105,9 @@ class PPOAgent:
             loss_critic_type=self.cfg.loss_critic_type,
             normalize_advantage=self.cfg.normalize_advantage,
         )
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=self.cfg.lr, eps=1e-5)
+        # on CUDA, Adam's fused kernel updates every parameter in one launch per step
+        on_cuda = all(p.is_cuda for p in self.loss.parameters())
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=self.cfg.lr, eps=1e-5, fused=on_cuda or None)
         self._shuffle = torch.Generator()
         self._shuffle.manual_seed(int(seed))
         self.updates = 0
