@@ -153,7 +153,7 @@ class PPOAgent:
         for epoch in range(self.cfg.epochs):
             with torch.no_grad():
                 self.advantage(batch)
-            flat = batch.reshape(-1)
+            flat = batch.select(*self._minibatch_keys(batch)).reshape(-1)
             order = torch.randperm(numel, generator=self._shuffle).to(flat.device)
             for i in range(num_mb):
                 out = self._minibatch_loss(flat[order[i * mb : (i + 1) * mb]])
@@ -179,6 +179,16 @@ class PPOAgent:
             bad = [k for k, v in result.items() if not math.isfinite(v)]
             raise TrainingDiverged(f"{self.name}: non-finite training scalars {', '.join(bad)} at update {self.updates}")
         return result
+
+    def _minibatch_keys(self, batch: TensorDictBase) -> list:
+        """The keys a minibatch carries: what the loss reads at the current time step, plus the
+        advantage and value target GAE just wrote (so ClipPPOLoss never re-estimates them, and
+        the next observations and episode statistics are not gathered per minibatch)."""
+        keys = self.loss.tensor_keys
+        wanted = [key for key in self.loss.in_keys if not (isinstance(key, tuple) and key[0] == "next")]
+        wanted += [keys.advantage, keys.value_target]
+        present = set(batch.keys(include_nested=True))
+        return [key for key in dict.fromkeys(wanted) if key in present]
 
     def _loss_of(self, minibatch: TensorDictBase) -> TensorDictBase:
         """ClipPPOLoss's output on one minibatch, plus ``loss`` (the sum of its :data:`LOSS_KEYS`)

@@ -153,3 +153,25 @@ def test_compiled_update_matches_the_eager_one():
         assert all(stats_compiled[k] == pytest.approx(v, rel=1e-4, abs=1e-6) for k, v in stats_eager.items())
     for pa, pb in zip(eager.loss.parameters(), compiled.loss.parameters()):
         torch.testing.assert_close(pa, pb, rtol=1e-4, atol=1e-6)
+
+
+def test_minibatches_carry_only_what_the_loss_reads():
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    batch = one_step_batch(actor, torch.Generator().manual_seed(0))
+    batch["task"] = torch.zeros(N, 1, 30, 30, dtype=torch.bool)  # a per-episode extra, as the curriculum adds
+    reference = batch.clone()
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=1, entropy_coeff=0.0), seed=3)
+    seen = []
+    loss_of = agent._minibatch_loss
+    agent._minibatch_loss = lambda minibatch: seen.append(set(minibatch.keys(True, True))) or loss_of(minibatch)
+    agent.update(batch)
+    assert len(seen) == N // 16
+    assert seen[0] == {"lidar", "goal", "velocity", "action", "action_log_prob", "advantage", "value_target"}
+    # on those keys the loss equals ClipPPOLoss's on the whole minibatch (advantages given, none re-estimated)
+    with torch.no_grad():
+        agent.advantage(reference)
+        flat = reference.reshape(-1)
+        expected = agent._loss_of(flat)["scalars"]
+        got = agent._loss_of(flat.select(*agent._minibatch_keys(flat)))["scalars"]
+    torch.testing.assert_close(got, expected)
