@@ -31,6 +31,7 @@ import dataclasses
 import math
 import multiprocessing
 import time
+from functools import partial
 
 import numpy as np
 
@@ -157,8 +158,12 @@ class PartTiming:
     steps_per_s: float
 
 
+#: (chunk, obstacles_first) layouts of the JAX ray caster timed by ``gcl bench parts --lidar-variants``
+LIDAR_VARIANTS: tuple[tuple[int, bool], ...] = tuple((c, f) for f in (False, True) for c in (0, 16, 32, 64, 128))
+
+
 def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, device=None, seed: int = 0,
-                    tasks=None) -> list[PartTiming]:
+                    tasks=None, lidar_variants: bool = False) -> list[PartTiming]:
     """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
 
     Each part is called once untimed, then ``reps`` times between device syncs. For every
@@ -168,6 +173,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     envs, by the backend and by TorchRL (``env.reset`` with ``_reset`` and their tasks), with
     the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
     ``reset_rows`` with cached and with computed route fields; and the route-cache lookup.
+    ``lidar_variants`` (``mjx``) adds the lidar scan under every layout of :data:`LIDAR_VARIANTS`
+    (``SimConfig.lidar_chunk`` x ``SimConfig.lidar_obstacles_first``).
     """
     import torch
     from tensordict import TensorDict
@@ -220,6 +227,11 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         timed(f"  footprint collision (1 of {core.sim.substeps} per step)",
               lambda: collides(state.pose, state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
+        if lidar_variants:
+            for chunk, first in LIDAR_VARIANTS:
+                variant = jax.jit(partial(core.scan, chunk=chunk, obstacles_first=first))
+                layout = "[K, N, B]" if first else "[N, B, K]"
+                timed(f"  lidar scan, chunk {chunk}, {layout}", lambda v=variant: v(state.pose, state.obstacles))
         size = mjx_mod._bucket(1, num_envs)
         count = max(1, num_envs // 16)
         mask = torch.zeros(num_envs, dtype=torch.bool, device=dev)

@@ -153,10 +153,11 @@ class PPOAgent:
         for epoch in range(self.cfg.epochs):
             with torch.no_grad():
                 self.advantage(batch)
-            flat = batch.select(*self._minibatch_keys(batch)).reshape(-1)
-            order = torch.randperm(numel, generator=self._shuffle).to(flat.device)
+            # one shuffling gather per epoch; the minibatches are then contiguous slices (views)
+            order = torch.randperm(numel, generator=self._shuffle).to(batch.device)
+            shuffled = batch.select(*self._minibatch_keys(batch)).reshape(-1)[order]
             for i in range(num_mb):
-                out = self._minibatch_loss(flat[order[i * mb : (i + 1) * mb]])
+                out = self._minibatch_loss(shuffled[i * mb : (i + 1) * mb])
                 self.optimizer.zero_grad(set_to_none=True)
                 out["loss"].backward()
                 grad_norm = nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)

@@ -239,9 +239,10 @@ def test_jax_lidar_variants_equal_numpy_twin():
     assert np.isclose(want[0], 0.3 + 0.01 * np.cos(yaw[0] + angles), atol=0.011).all()
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     for chunk, num_valid in [(0, None), (16, None), (16, 50), (7, 50)]:
-        got = ray_circle_ranges(f32(origin), f32(yaw), f32(centres), f32(angles), 0.3, 5.0,
-                                chunk=chunk, num_valid=num_valid)
-        np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
+        for obstacles_first in (False, True):
+            got = ray_circle_ranges(f32(origin), f32(yaw), f32(centres), f32(angles), 0.3, 5.0,
+                                    chunk=chunk, num_valid=num_valid, obstacles_first=obstacles_first)
+            np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
 
 
 def test_bad_input(backends):

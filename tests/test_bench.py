@@ -39,6 +39,15 @@ def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
     assert parts["reset_rows, 4 rows, cached fields"]["ms"] < parts["reset_rows, 4 rows, computed fields"]["ms"]
 
 
+def test_bench_parts_lidar_variants_time_every_layout(capsys):
+    assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--num-envs", "2", "--reps", "1",
+                 "--lidar-variants", "--json"]) == 0
+    parts = {p["part"]: p["ms"] for p in json.loads(capsys.readouterr().out)}
+    variants = [name for name in parts if name.startswith("  lidar scan, chunk")]
+    assert len(variants) == 10 and all(parts[name] > 0 for name in variants)
+    assert "  lidar scan, chunk 32, [K, N, B]" in variants and "  lidar scan, chunk 0, [N, B, K]" in variants
+
+
 def test_bench_maps_reports_generation_rate(capsys):
     assert main(["bench", "maps", "--n", "200", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

@@ -1,7 +1,7 @@
 """``gcl bench``: measure environment and map-generator throughput.
 
     gcl bench env --backend mjx --num-envs 4096 [8192 ...] --steps 1000 [--json] [--no-reference]
-    gcl bench parts --backend mjx --num-envs 4096 [--reps 50] [--json]
+    gcl bench parts --backend mjx --num-envs 4096 [--reps 50] [--lidar-variants] [--json]
     gcl bench maps [--n 100000] [--json]
     gcl bench train [--iterations 5] [--warmup 2] [--profile 30] [--json] [key=value ...]
 
@@ -54,6 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     parts = sub.add_parser("parts", help="milliseconds per call of each part of one env step")
     _add_env_arguments(parts)
     parts.add_argument("--reps", type=int, default=50, help="timed calls per part")
+    parts.add_argument("--lidar-variants", action="store_true",
+                       help="also time the lidar scan under each chunk size and term layout (mjx)")
     parts.add_argument("--json", action="store_true", help="print JSON instead of a table")
     maps = sub.add_parser("maps", help="maps/s of the map generator (with rejection)")
     maps.add_argument("--n", type=int, default=100_000)
@@ -112,7 +114,8 @@ def _bench_parts(args) -> int:
     if args.num_envs < 1 or args.reps < 1:
         raise UserError(f"--num-envs and --reps must be at least 1 (got {args.num_envs}, {args.reps})")
     parts = run_isolated("parts", backend=args.backend, num_envs=args.num_envs, reps=args.reps,
-                         device=args.device, seed=args.seed, tasks=_load_tasks(args.tasks))
+                         device=args.device, seed=args.seed, tasks=_load_tasks(args.tasks),
+                         lidar_variants=args.lidar_variants)
     if args.json:
         print(json.dumps([dataclasses.asdict(p) for p in parts], indent=2))
     else:

@@ -62,6 +62,9 @@ class SimConfig:
         lidar_chunk: obstacles per loop chunk of the JAX ray caster; the slot loop stops after the
             batch's fullest task. 0 casts against all obstacles in one broadcast. On CPU (N = 64)
             16-32 was 2-4x faster than the broadcast; re-measure on the GPU.
+        lidar_obstacles_first: the ray caster lays its beam-obstacle terms out obstacles first
+            (``[K, N, B]``, reduced over the leading axis) instead of ``[N, B, K]``; same ranges.
+            ``gcl bench parts --lidar-variants`` times both layouts at several chunk sizes.
     """
 
     control_dt: float = 0.15
@@ -79,6 +82,7 @@ class SimConfig:
     time_limit_s: float = 100.0
     mjx_kinematics: bool = False
     lidar_chunk: int = 32
+    lidar_obstacles_first: bool = False
 
     def __post_init__(self):
         checks = {

@@ -41,10 +41,20 @@ def _laser_frame(xp, origin, yaw, centres):
     return c * rx + s * ry, c * ry - s * rx
 
 
-def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range):
-    """Nearest hit per beam, ``lx, ly [N, K]``, ``cos_a, sin_a [B]`` -> ``[N, B]`` (<= max_range)."""
-    lx, ly = lx[:, None, :], ly[:, None, :]
-    ca, sa = cos_a[None, :, None], sin_a[None, :, None]
+def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range, obstacles_first=False):
+    """Nearest hit per beam -> ``[N, B]`` (<= max_range), with ``cos_a, sin_a [B]``.
+
+    ``lx, ly`` are ``[N, K]``: the ``[N, B, K]`` terms are reduced over their trailing obstacle
+    axis. With ``obstacles_first`` they are ``[K, N]``: the terms are ``[K, N, B]``, reduced over
+    the leading axis (each output's running minimum walks the obstacles; on XLA GPU a column
+    reduction instead of a row reduction). Both give the same numbers.
+    """
+    if obstacles_first:
+        lx, ly = lx[:, :, None], ly[:, :, None]
+        ca, sa = cos_a[None, None, :], sin_a[None, None, :]
+    else:
+        lx, ly = lx[:, None, :], ly[:, None, :]
+        ca, sa = cos_a[None, :, None], sin_a[None, :, None]
     along = lx * ca + ly * sa
     perp = lx * sa - ly * ca
     disc = radius * radius - perp * perp
@@ -52,7 +62,7 @@ def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range):
     near, far = along - root, along + root
     t = xp.where(near >= 0, near, far)
     t = xp.where((disc >= 0) & (t >= 0), t, max_range)
-    return xp.minimum(t.min(axis=-1), max_range)
+    return xp.minimum(t.min(axis=0 if obstacles_first else -1), max_range)
 
 
 def ray_circle_ranges_np(origin, yaw, centres, angles, radius, max_range):
@@ -62,8 +72,9 @@ def ray_circle_ranges_np(origin, yaw, centres, angles, radius, max_range):
     return _first_hits(np, lx, ly, np.cos(angles), np.sin(angles), radius, max_range)
 
 
-@partial(jax.jit, static_argnames=("chunk",))
-def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: int = 0, num_valid=None):
+@partial(jax.jit, static_argnames=("chunk", "obstacles_first"))
+def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: int = 0, num_valid=None,
+                      obstacles_first: bool = False):
     """Exact 2D lidar: range of each beam to the first circle it hits.
 
     Args:
@@ -79,32 +90,37 @@ def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: in
         num_valid: with ``chunk > 0``, optional int scalar (may be traced): only the first
             ``num_valid`` centres of every row can be hit (the rest are parked far away), so
             chunks past it are skipped (a ``while`` loop with a data-dependent trip count).
+        obstacles_first: lay the beam-obstacle terms out as ``[K, N, B]`` and reduce over the
+            leading axis instead of ``[N, B, K]`` over the trailing one (same ranges; which is
+            faster depends on the device: ``gcl bench parts`` times both).
 
     Returns:
         ``[N, B]`` ranges (m), dtype of ``origin``.
     """
     lx, ly = _laser_frame(jnp, origin, yaw, centres)
     cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
-    k = lx.shape[1]
+    hits = partial(_first_hits, jnp, cos_a=cos_a, sin_a=sin_a, radius=radius, max_range=max_range,
+                   obstacles_first=obstacles_first)
+    n, k = lx.shape
     if chunk <= 0 or chunk >= k:
-        return _first_hits(jnp, lx, ly, cos_a, sin_a, radius, max_range)
+        return hits(lx.T, ly.T) if obstacles_first else hits(lx, ly)
     pad = (-k) % chunk
     lx = jnp.pad(lx, ((0, 0), (0, pad)), constant_values=_FAR)
     ly = jnp.pad(ly, ((0, 0), (0, pad)), constant_values=_FAR)
-    n = lx.shape[0]
-    lx = lx.reshape(n, -1, chunk).transpose(1, 0, 2)
-    ly = ly.reshape(n, -1, chunk).transpose(1, 0, 2)
+    # [chunks, chunk, N] (obstacles first) or [chunks, N, chunk]
+    order = (1, 2, 0) if obstacles_first else (1, 0, 2)
+    lx = lx.reshape(n, -1, chunk).transpose(order)
+    ly = ly.reshape(n, -1, chunk).transpose(order)
 
     init = jnp.full((n, angles.shape[0]), max_range, dtype=origin.dtype)
     if num_valid is None:
         def body(best, xy):
-            return jnp.minimum(best, _first_hits(jnp, xy[0], xy[1], cos_a, sin_a, radius, max_range)), None
+            return jnp.minimum(best, hits(xy[0], xy[1])), None
 
         return jax.lax.scan(body, init, (lx, ly))[0]
 
     def chunk_body(i, best):
-        cx, cy = lx[i], ly[i]
-        return jnp.minimum(best, _first_hits(jnp, cx, cy, cos_a, sin_a, radius, max_range))
+        return jnp.minimum(best, hits(lx[i], ly[i]))
 
     num_chunks = jnp.minimum((jnp.asarray(num_valid, jnp.int32) + chunk - 1) // chunk, lx.shape[0])
     return jax.lax.fori_loop(0, num_chunks, chunk_body, init)

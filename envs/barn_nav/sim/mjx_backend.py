@@ -167,16 +167,22 @@ class MjxSim:
         data = mjx.make_data(self.model).replace(qpos=qpos)
         return mjx.kinematics(self.model, data)
 
-    def scan(self, pose, obstacles):
-        """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``."""
+    def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None):
+        """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``.
+
+        ``chunk`` and ``obstacles_first`` override ``SimConfig.lidar_chunk`` and
+        ``SimConfig.lidar_obstacles_first`` (for benchmarks of the ray caster's variants).
+        """
+        chunk = self.sim.lidar_chunk if chunk is None else chunk
+        first = self.sim.lidar_obstacles_first if obstacles_first is None else obstacles_first
         origin, yaw = self.laser_pose(pose)
         s = self.scene
         fixed = lidar.ray_circle_ranges(origin, yaw, s.fixed, s.beam_angles, s.radius, s.max_range,
-                                        chunk=self.sim.lidar_chunk)
+                                        chunk=chunk, obstacles_first=first)
         # occupied slots come first in every row: cast only up to the batch's fullest task
         occupied = (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1).max()
         slots = lidar.ray_circle_ranges(origin, yaw, obstacles, s.beam_angles, s.radius, s.max_range,
-                                        chunk=self.sim.lidar_chunk, num_valid=occupied)
+                                        chunk=chunk, num_valid=occupied, obstacles_first=first)
         return jnp.minimum(fixed, slots)
 
     def collides(self, pose, obstacles):
