@@ -2,9 +2,10 @@
 
 :class:`PPOAgent` owns an actor/critic pair and updates it from one collected
 batch at a time, in the manner of TorchRL's ``sota-implementations/ppo``:
-per epoch, advantages are recomputed with the current critic, the batch is
-flattened and cut into shuffled minibatches, and each minibatch takes one
-clipped-gradient Adam step on ``loss_objective + loss_critic + loss_entropy``.
+per epoch, advantages are recomputed with the current critic, the keys the
+loss reads are flattened and shuffled in one gather, the shuffled batch is cut
+into contiguous minibatches, and each minibatch takes one clipped-gradient Adam
+step on ``loss_objective + loss_critic + loss_entropy``.
 
 The same class trains the student, the antagonist and (with its own config)
 the GCL teacher.
