@@ -291,9 +291,9 @@ def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str 
     names = np.repeat(np.asarray(tasks.names), episodes_per_map).tolist()
     episodes = {"map": names, **{k: v.tolist() for k, v in outcomes.items()}}
     by_fill_prob = {}
-    fill = np.repeat(np.asarray(tasks.fill_prob, np.float64), episodes_per_map)
+    fill = np.repeat(np.asarray(tasks.fill_prob, np.float64), episodes_per_map).round(3)
     if np.isfinite(fill).all():
-        for p in np.unique(fill.round(3)):
-            rows = torch.as_tensor(fill.round(3) == p)
+        for p in np.unique(fill):
+            rows = torch.as_tensor(fill == p)
             by_fill_prob[f"{p:g}"] = summarize({k: v[rows] for k, v in outcomes.items()}, base.sim.control_dt)
     return EvalResult(split, policy_name, episodes_per_map, summary, episodes, by_fill_prob)

@@ -106,6 +106,13 @@ class PPOAgent:
             loss_critic_type=self.cfg.loss_critic_type,
             normalize_advantage=self.cfg.normalize_advantage,
         )
+        # what a minibatch carries: the keys the loss reads at the current step, plus the advantage
+        # and value target GAE writes (so ClipPPOLoss never re-estimates them, and the next
+        # observations and episode statistics are not gathered)
+        keys = self.loss.tensor_keys
+        self.minibatch_keys = list(dict.fromkeys(
+            [key for key in self.loss.in_keys if not (isinstance(key, tuple) and key[0] == "next")]
+            + [keys.advantage, keys.value_target]))
         # on CUDA, Adam's fused kernel updates every parameter in one launch per step
         on_cuda = all(p.is_cuda for p in self.loss.parameters())
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=self.cfg.lr, eps=1e-5, fused=on_cuda or None)
@@ -156,7 +163,7 @@ class PPOAgent:
                 self.advantage(batch)
             # one shuffling gather per epoch; the minibatches are then contiguous slices (views)
             order = torch.randperm(numel, generator=self._shuffle).to(batch.device)
-            shuffled = batch.select(*self._minibatch_keys(batch)).reshape(-1)[order]
+            shuffled = batch.select(*self.minibatch_keys, strict=False).reshape(-1)[order]
             for i in range(num_mb):
                 out = self._minibatch_loss(shuffled[i * mb : (i + 1) * mb])
                 self.optimizer.zero_grad(set_to_none=True)
@@ -181,16 +188,6 @@ class PPOAgent:
             bad = [k for k, v in result.items() if not math.isfinite(v)]
             raise TrainingDiverged(f"{self.name}: non-finite training scalars {', '.join(bad)} at update {self.updates}")
         return result
-
-    def _minibatch_keys(self, batch: TensorDictBase) -> list:
-        """The keys a minibatch carries: what the loss reads at the current time step, plus the
-        advantage and value target GAE just wrote (so ClipPPOLoss never re-estimates them, and
-        the next observations and episode statistics are not gathered per minibatch)."""
-        keys = self.loss.tensor_keys
-        wanted = [key for key in self.loss.in_keys if not (isinstance(key, tuple) and key[0] == "next")]
-        wanted += [keys.advantage, keys.value_target]
-        present = set(batch.keys(include_nested=True))
-        return [key for key in dict.fromkeys(wanted) if key in present]
 
     def _loss_of(self, minibatch: TensorDictBase) -> TensorDictBase:
         """ClipPPOLoss's output on one minibatch, plus ``loss`` (the sum of its :data:`LOSS_KEYS`)

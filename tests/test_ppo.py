@@ -173,5 +173,5 @@ def test_minibatches_carry_only_what_the_loss_reads():
         agent.advantage(reference)
         flat = reference.reshape(-1)
         expected = agent._loss_of(flat)["scalars"]
-        got = agent._loss_of(flat.select(*agent._minibatch_keys(flat)))["scalars"]
+        got = agent._loss_of(flat.select(*agent.minibatch_keys))["scalars"]
     torch.testing.assert_close(got, expected)
