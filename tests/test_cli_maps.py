@@ -56,7 +56,7 @@ def test_build_is_byte_stable(tmp_path, monkeypatch):
 
     designs = []
 
-    def small_build(seed=0, design="equal_draws"):
+    def small_build(seed=0, design="per_pair"):
         designs.append(design)
         ts = generate_taskset(seed=seed, n_per_pair=1, design=design, with_metrics=False)
         return dataset.assign_split(ts, seed)
@@ -66,10 +66,10 @@ def test_build_is_byte_stable(tmp_path, monkeypatch):
     assert main(["maps", "build", "--out", str(a), "--seed", "4"]) == 0
     assert main(["maps", "build", "--out", str(b), "--seed", "4"]) == 0
     assert a.read_bytes() == b.read_bytes()
-    assert main(["maps", "build", "--out", str(c), "--seed", "4", "--design", "per-pair"]) == 0
-    assert designs == ["equal_draws", "equal_draws", "per_pair"]
-    per_pair = TaskSet.load(c)
-    assert len(TaskSet.load(a)) == len(per_pair) == 12 and len(set(per_pair.fill_prob.tolist())) == 4
+    assert main(["maps", "build", "--out", str(c), "--seed", "4", "--design", "equal-draws"]) == 0
+    assert designs == ["per_pair", "per_pair", "equal_draws"]
+    per_pair = TaskSet.load(a)
+    assert len(TaskSet.load(c)) == len(per_pair) == 12 and len(set(per_pair.fill_prob.tolist())) == 4
 
 
 def test_compare_with_real(capsys):

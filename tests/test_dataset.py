@@ -18,8 +18,8 @@ from barn_nav.maps.dataset import (
     resolve_taskset,
     train_counts,
 )
-from barn_nav.maps.generator import generate_taskset, parameter_pairs
-from barn_nav.maps.paths import has_route
+from barn_nav.maps.generator import generate_taskset, hollow, parameter_pairs
+from barn_nav.maps.paths import ROUTE_INFLATION, has_inflated_route, has_route
 
 BARN = Path(__file__).resolve().parents[2] / "shared" / "barn"
 
@@ -43,14 +43,14 @@ def test_default_set_contents(default):
     assert resolve_taskset("default").names.tolist() == default.names.tolist()
 
 
-def test_default_design_follows_acceptance(default):
-    assert default.attrs["design"] == "equal_draws" and default.attrs["seed"] == 0
+def test_default_design_is_25_accepted_maps_per_pair(default):
+    assert default.attrs["design"] == "per_pair" and default.attrs["seed"] == 0
+    assert default.attrs["inflation"] == ROUTE_INFLATION == 2
     counts = np.array([(np.isclose(default.fill_prob, p) & (default.smooth_iters == s)).sum()
                        for p, s in parameter_pairs()])
-    rounds = default.attrs["rounds"]
-    assert counts.sum() == 300 and counts.max() <= rounds
-    assert counts[:3].min() >= rounds - 1  # p = 0.15: every draw is routable
-    assert counts[9:].max() < rounds / 2  # p = 0.30: most draws are rejected
+    np.testing.assert_array_equal(counts, 25)
+    assert has_inflated_route(default.grids).all()
+    assert default.grids[:, 1:29].sum(axis=(1, 2)).max() <= 340  # fits the simulator's obstacle slots
 
 
 def test_split_is_stratified_210_90(default):
@@ -110,5 +110,16 @@ def test_generated_set_agrees_with_real_barn(default):
     rows = compare_with_real(default, real)
     overall = rows[0]
     assert overall["group"] == "all" and len(rows) == 1 + 12
-    assert abs(overall["gen_cells"] / overall["real_cells"] - 1) < 0.10
-    assert abs(overall["gen_length"] / overall["real_length"] - 1) < 0.10
+    assert abs(overall["gen_cells"] / overall["real_cells"] - 1) < 0.05
+    assert abs(overall["gen_length"] / overall["real_length"] - 1) < 0.05
+
+
+def test_published_worlds_fix_the_acceptance_rule():
+    """All 300 published worlds keep a 2-cell-inflated route, most lose a 3-cell one, and none
+    holds an enclosed cylinder (what :func:`hollow` removes from generated grids)."""
+    if not (BARN / "barn300.npz").is_file():
+        pytest.skip(f"real BARN data not found at {BARN} (../shared/barn next to the checkout)")
+    real = load_barn300(BARN / "barn300.npz")
+    assert has_inflated_route(real, 2).all()
+    assert has_inflated_route(real, 3).mean() < 0.35
+    np.testing.assert_array_equal(hollow(real), real)

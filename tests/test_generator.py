@@ -7,17 +7,19 @@ from hypothesis import given, settings, strategies as st
 from barn_nav.maps import TaskError
 from barn_nav.maps.generator import (
     SmoothingRule,
+    acceptable,
     acceptance_rates,
     bench_maps,
     cellular_automaton,
     draw_equal_rounds,
     generate_grids,
     generate_taskset,
+    hollow,
     neighbour_counts,
     parameter_pairs,
     smooth,
 )
-from barn_nav.maps.paths import has_route
+from barn_nav.maps.paths import has_inflated_route, has_route
 
 pairs = st.sampled_from(parameter_pairs())
 seeds = st.integers(0, 2**32 - 1)
@@ -131,7 +133,8 @@ def test_equal_draws_does_not_depend_on_block_size():
 
 
 def test_equal_draws_keeps_the_first_routable_maps_in_round_order():
-    small, large = draw_equal_rounds(2, 90), draw_equal_rounds(2, 180)
+    # the robot's C-space rule alone (inflation 0), under which every p = 0.15 draw is routable
+    small, large = draw_equal_rounds(2, 90, inflation=0), draw_equal_rounds(2, 180, inflation=0)
     assert has_route(large.grids).all() and np.all(np.diff(large.pair) >= 0)
     for j in range(12):  # the smaller set is a per-pair prefix of the larger one
         head = small.grids[small.pair == j]
@@ -150,10 +153,10 @@ def test_equal_draws_counts_follow_acceptance_rates():
 
 
 def test_equal_draws_taskset_names_and_size():
-    ts = generate_taskset(seed=5, n_per_pair=2, with_metrics=False)
+    ts = generate_taskset(seed=5, n_per_pair=2, with_metrics=False, design="equal_draws")
     assert len(ts) == 24 and ts.attrs["design"] == "equal_draws" and ts.attrs["n_maps"] == 24
     assert ts.names[0] == "gen_p0.15_s2_0000" and ts.names[1] == "gen_p0.15_s2_0001"
-    assert len(generate_taskset(seed=5, n_maps=13, with_metrics=False)) == 13
+    assert len(generate_taskset(seed=5, n_maps=13, with_metrics=False, design="equal_draws")) == 13
     assert has_route(ts.grids).all()
 
 
@@ -170,7 +173,48 @@ def test_bad_design_raises():
 def test_bench_maps_reports_rates(design):
     result = bench_maps(120, design=design)
     assert result["maps"] == 120 and result["seconds"] > 0
-    assert 1.0 <= result["draws_per_map"] < 5.0
+    # equal draws: about 2.5 draws per map; per pair: the p = 0.30 pairs need hundreds each
+    assert (1.0 <= result["draws_per_map"] < 5.0) if design == "equal_draws" else (result["draws_per_map"] > 20)
+
+
+def _wall_with_gap(width: int) -> np.ndarray:
+    """A grid whose column c = 15 is filled except ``width`` cells in the middle of the field."""
+    grid = np.zeros((30, 30), dtype=bool)
+    grid[[0, 29]] = True
+    grid[:, 15] = True
+    lo = 15 - width // 2
+    grid[lo : lo + width, 15] = False
+    return grid
+
+
+def test_inflated_route_needs_five_free_cells_where_the_robot_needs_three():
+    grids = np.stack([_wall_with_gap(w) for w in (2, 3, 4, 5)])
+    # C-space route (0.29 m from centres): a gap of 3 cells is 0.6 m between centres
+    np.testing.assert_array_equal(has_route(grids), [False, True, True, True])
+    # 2-cell inflation: a route cell 3 cells (0.45 m) from every centre needs 5 free cells
+    np.testing.assert_array_equal(has_inflated_route(grids, 2), [False, False, False, True])
+    np.testing.assert_array_equal(has_inflated_route(grids, 1), [False, True, True, True])
+    np.testing.assert_array_equal(has_inflated_route(grids, 0), [True, True, True, True])
+    with pytest.raises(ValueError, match="inflation"):
+        has_inflated_route(grids, -1)
+
+
+def test_acceptance_is_the_inflated_route_and_the_cspace_route():
+    raw = cellular_automaton(np.random.default_rng(4), 600, 0.25, 3)
+    ok = acceptable(raw)
+    np.testing.assert_array_equal(ok, has_inflated_route(raw) & has_route(raw))
+    assert 0 < ok.mean() < has_route(raw).mean()  # stricter than the robot's C-space alone
+    np.testing.assert_array_equal(acceptable(raw, inflation=0), has_route(raw))
+    assert has_inflated_route(generate_grids(np.random.default_rng(4), 5, 0.30, 2)).all()
+
+
+def test_hollow_drops_only_enclosed_cells():
+    grid = np.zeros((1, 30, 30), dtype=bool)
+    grid[:, [0, 29]] = True
+    grid[:, 10:13, 10:13] = True  # a 3 x 3 block: only its centre is enclosed
+    out = hollow(grid)
+    assert out.sum() == grid.sum() - 1 and not out[0, 11, 11]
+    np.testing.assert_array_equal(out[:, [0, 29]], grid[:, [0, 29]])  # wall rows stay
 
 
 @pytest.mark.parametrize("args", [(-1, 0.2, 3), (3, 1.0, 3), (3, -0.1, 3), (3, 0.2, -1)])
@@ -180,5 +224,5 @@ def test_bad_parameters_raise(args):
 
 
 def test_impossible_density_gives_up():
-    with pytest.raises(TaskError, match="had a route"):
+    with pytest.raises(TaskError, match="were accepted"):
         generate_grids(np.random.default_rng(0), 5, 0.9, 1, max_draws=4)

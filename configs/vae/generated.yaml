@@ -8,6 +8,8 @@ data:
   fill_probs: [0.05, 0.10, 0.15, 0.20, 0.25, 0.30]
   smooth_iters: [1, 2, 3, 4, 5]
   n_per_pair: 20
+  inflation: 0          # acceptance: the robot's C-space route only, not BARN's 2-cell rule (which
+                        # would reject nearly every p=0.30 s=1 map): simulated tasks may be harder
 model:
   latent_dim: 32
   channels: [32, 64, 64]

@@ -2,7 +2,7 @@
 
     gcl bench env --backend mjx --num-envs 4096 [8192 ...] --steps 1000 [--json] [--no-reference]
     gcl bench parts --backend mjx --num-envs 4096 [--reps 50] [--lidar-variants] [--json]
-    gcl bench maps [--n 100000] [--json]
+    gcl bench maps [--n 3000] [--json]
     gcl bench train [--iterations 5] [--warmup 2] [--profile 30] [--json] [key=value ...]
 
 ``env`` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API and, in the
@@ -58,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="also time the lidar scan under each chunk size and term layout (mjx)")
     parts.add_argument("--json", action="store_true", help="print JSON instead of a table")
     maps = sub.add_parser("maps", help="maps/s of the map generator (with rejection)")
-    maps.add_argument("--n", type=int, default=100_000)
+    maps.add_argument("--n", type=int, default=3000)
     maps.add_argument("--seed", type=int, default=0)
     maps.add_argument("--json", action="store_true")
     train = sub.add_parser("train", help="seconds per training iteration of a gcl train config")

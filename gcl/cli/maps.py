@@ -2,10 +2,10 @@
 
 Every task FILE argument also accepts the literal word ``default`` (the shipped set)::
 
-    gcl maps build [--out FILE] [--seed N] [--design equal-draws|per-pair]
+    gcl maps build [--out FILE] [--seed N] [--design per-pair|equal-draws]
     gcl maps show FILE --index I --out PNG
     gcl maps stats FILE [--json]
-    gcl maps compare BARN300_NPZ [--tasks FILE] [--per-pair]
+    gcl maps compare BARN300_NPZ [--tasks FILE] [--equal-draws]
     gcl maps import barn|rosmap|mesh FILES... --out FILE [--on-no-route skip|error|keep]
     gcl maps export FILE --index I --format rosmap|glb|obj|mjcf [--out PATH]
 """
@@ -122,8 +122,8 @@ def _cmd_compare(args) -> int:
         raise UserError(f"{args.barn300}: no such file")
     real = load_barn300(args.barn300)
     rows = compare_with_real(_load(args.tasks), real, label=args.tasks)
-    if args.per_pair:
-        rows += compare_with_real(build_default_taskset(design="per_pair"), real, label="per_pair")
+    if args.equal_draws:
+        rows += compare_with_real(build_default_taskset(design="equal_draws"), real, label="equal_draws")
     print(format_table(rows))
     return 0
 
@@ -161,9 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build", help="generate the default 300-task set (byte-stable per seed)")
     p.add_argument("--out", help="output .npz (default: the shipped assets/barn_default.npz)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--design", choices=["equal-draws", "per-pair"], default="equal-draws",
-                   help="equal-draws: routable maps of equally many draws per (p, s) pair, like the "
-                        "published BARN set (default); per-pair: exactly 25 routable maps per pair")
+    p.add_argument("--design", choices=["per-pair", "equal-draws"], default="per-pair",
+                   help="per-pair: exactly 25 accepted maps per (p, s) pair, like the published BARN "
+                        "set (default); equal-draws: the accepted maps of equally many draws per pair")
     p.set_defaults(fn=_cmd_build)
 
     p = sub.add_parser("show", help="draw one task to a PNG")
@@ -180,8 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="mean obstacle cells and path length against the real BARN worlds")
     p.add_argument("barn300", help="barn300.npz with the published worlds' cylinder positions")
     p.add_argument("--tasks", default="default", help="generated task file or 'default'")
-    p.add_argument("--per-pair", action="store_true",
-                   help="also build the per-pair design (25 routable maps per pair) and add its rows")
+    p.add_argument("--equal-draws", action="store_true",
+                   help="also build the equal-draws design (accepted maps of equal draws per pair) and add its rows")
     p.set_defaults(fn=_cmd_compare)
 
     p = sub.add_parser("import", help="build a task set from BARN worlds, ROS maps or meshes")

@@ -64,7 +64,8 @@ def training_grids(data) -> np.ndarray:
         from barn_nav.maps.generator import generate_grids
 
         rng = np.random.default_rng(int(data.seed))
-        grids = np.concatenate([generate_grids(rng, int(data.n_per_pair), float(p), int(s))
+        inflation = int(data.get("inflation", 0))
+        grids = np.concatenate([generate_grids(rng, int(data.n_per_pair), float(p), int(s), inflation=inflation)
                                 for p in data.fill_probs for s in data.smooth_iters])
     else:
         raise UserError(f"vae config: data.source must be real or generated, got {data.source!r}")

@@ -5,7 +5,7 @@ libraries are imported by the functions that need them.
 """
 
 from barn_nav.maps.taskset import METRIC_NAMES, TaskError, TaskSet, validate_grids
-from barn_nav.maps.paths import has_route, shortest_paths
+from barn_nav.maps.paths import has_inflated_route, has_route, shortest_paths
 from barn_nav.maps.generator import generate_grids, generate_taskset
 from barn_nav.maps.metrics import difficulty_metrics
 from barn_nav.maps.dataset import default_taskset, resolve_taskset
@@ -21,6 +21,7 @@ __all__ = [
     "export_task",
     "generate_grids",
     "generate_taskset",
+    "has_inflated_route",
     "has_route",
     "import_barn_worlds",
     "import_meshes",

@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from barn_nav.geometry import CELL, FIELD_X0, FIELD_Y0, GRID_SIZE
-from barn_nav.maps.generator import generate_taskset, parameter_pairs
+from barn_nav.maps.generator import generate_taskset, hollow, parameter_pairs
 from barn_nav.maps.paths import shortest_paths
 from barn_nav.maps.taskset import SPLITS, TaskError, TaskSet
 
 #: fraction of each parameter pair's maps that goes to the train split
 TRAIN_FRACTION: float = 0.7
 DEFAULT_SEED: int = 0
-DEFAULT_DESIGN: str = "equal_draws"
+DEFAULT_DESIGN: str = "per_pair"
 #: maps in the default set (12 pairs x 25 maps on average)
 DEFAULT_SIZE: int = 300
 #: tolerance of the half-up rounding of train shares (0.7 * 25 must round like 17.5)
@@ -71,7 +71,7 @@ def assign_split(ts: TaskSet, seed: int, train_fraction: float = TRAIN_FRACTION)
 def build_default_taskset(seed: int = DEFAULT_SEED, design: str = DEFAULT_DESIGN) -> TaskSet:
     """The 300-map BARN design set with paths, metrics and a stratified 210/90 split.
 
-    ``design="equal_draws"`` (the shipped set) or ``"per_pair"`` (25 per pair), as in
+    ``design="per_pair"`` (the shipped set: 25 per pair) or ``"equal_draws"``, as in
     :func:`barn_nav.maps.generator.generate_taskset`.
     """
     if design == "per_pair":
@@ -123,15 +123,16 @@ def compare_with_real(generated: TaskSet, real_grids: np.ndarray, label: str = "
     """Rows of the generated-vs-real table: mean obstacle cells and mean shortest path length.
 
     Rows: the whole generated set (named ``label``), then one row per ``(p, s)`` pair of it (the
-    real worlds carry no parameters, so their columns are NaN). Path lengths of both sets come
-    from :func:`barn_nav.maps.paths.shortest_paths`.
+    real worlds carry no parameters, so their columns are NaN). Generated cells are counted after
+    :func:`~barn_nav.maps.generator.hollow`, since the published worlds hold no enclosed
+    cylinders. Path lengths of both sets come from :func:`barn_nav.maps.paths.shortest_paths`.
     """
     real_len, _ = shortest_paths(real_grids)
     real_cells = real_grids.sum(axis=(1, 2))
     gen_len = generated.path_length.astype(np.float64)
     if np.isnan(gen_len).any():
         gen_len, _ = shortest_paths(generated.grids)
-    gen_cells = generated.grids.sum(axis=(1, 2))
+    gen_cells = hollow(generated.grids).sum(axis=(1, 2))
     rows = [dict(group=label, n=len(generated), gen_cells=gen_cells.mean(), real_cells=real_cells.mean(),
                  gen_length=gen_len.mean(), real_length=real_len.mean())]
     for p, s in parameter_pairs():

@@ -12,13 +12,22 @@ The automaton (Perille et al. 2020, the BARN world generator):
    (``r = -1``, ``r = 30``) count as filled, neighbours beyond the open edges
    (``c = -1``, ``c = 30``: the field's entry and exit sides) count as empty.
    The wall rows are filled again after every pass.
-3. **Reject** maps without a collision-free route for the robot
-   (:func:`barn_nav.maps.paths.has_route`).
+3. **Reject** maps without a route clear of obstacles by ``ROUTE_INFLATION`` (2) lattice
+   cells (:func:`barn_nav.maps.paths.has_inflated_route`; the robot's own C-space route,
+   :func:`barn_nav.maps.paths.has_route`, is required too; it existed in all 31,594 maps of
+   100,000 test draws that passed the first check). The
+   published worlds all pass this rule and only 27% pass a 3-cell one; the bare C-space rule
+   alone admits gaps that fit the robot only head-on, which none of them has
+   (``docs/maps.md``, "Acceptance rule").
 
-A design set covers 12 ``(p, s)`` pairs. The default (``design="equal_draws"``) draws in
-rounds of one map per pair and keeps the routable ones, so dense pairs, which are rejected more
-often, contribute fewer maps, like the published BARN set; ``design="per_pair"`` redraws until
-every pair has the same number of routable maps.
+A design set covers 12 ``(p, s)`` pairs. The default set (``design="per_pair"``) redraws
+until every pair has the same number of accepted maps (25), as BARN's 300 = 12 x 25 worlds;
+``design="equal_draws"`` draws in rounds of one map per pair and keeps the accepted ones, so
+dense pairs, rejected more often, contribute fewer maps.
+
+Published worlds hold no cylinder in a cell whose 8 neighbours are all filled (such a cylinder
+can be neither reached nor seen); grids here keep those cells, so obstacle counts are compared
+after :func:`hollow` (``docs/maps.md``).
 
 The edge rule matches the real worlds: on the 300 published worlds, interior
 cells of the edge columns ``c = 0`` and ``c = 29`` are occupied 6.4% and 7.2% of
@@ -36,10 +45,10 @@ import time
 import numpy as np
 
 from barn_nav.geometry import GRID_SIZE, WALL_ROWS
-from barn_nav.maps.paths import has_route, shortest_paths
+from barn_nav.maps.paths import ROUTE_INFLATION, has_inflated_route, has_route, shortest_paths
 from barn_nav.maps.taskset import TaskError, TaskSet
 
-#: the BARN design: fill probabilities x smoothing passes; 300 maps, 25 per pair on average
+#: the BARN design: fill probabilities x smoothing passes; 300 maps, 25 per pair
 FILL_PROBS: tuple[float, ...] = (0.15, 0.20, 0.25, 0.30)
 SMOOTH_ITERS: tuple[int, ...] = (2, 3, 4)
 MAPS_PER_PAIR: int = 25
@@ -100,6 +109,26 @@ def cellular_automaton(
     return grids
 
 
+def acceptable(grids: np.ndarray, inflation: int = ROUTE_INFLATION) -> np.ndarray:
+    """The generator's acceptance test, ``[N, 30, 30] -> [N]`` bool: an inflated lattice route
+    (:func:`~barn_nav.maps.paths.has_inflated_route`) and the robot's C-space route
+    (:func:`~barn_nav.maps.paths.has_route`, which the reward's route distance needs)."""
+    ok = has_inflated_route(grids, inflation) if inflation > 0 else np.ones(len(grids), dtype=bool)
+    if ok.any():
+        ok[ok] = has_route(grids[ok])
+    return ok
+
+
+def hollow(grids: np.ndarray) -> np.ndarray:
+    """Grids without the cells whose 8 neighbours are all filled, as the published worlds store
+    them (``[N, 30, 30]`` bool, a new array; wall rows unchanged). Such a cylinder is enclosed by
+    touching ones, so removing it changes no lidar range, collision or route."""
+    grids = np.asarray(grids, dtype=bool)
+    out = grids & (neighbour_counts(grids) < 8)
+    out[..., list(WALL_ROWS), :] = grids[..., list(WALL_ROWS), :]
+    return out
+
+
 def _check_params(n: int, fill_prob: float, smooth_iters: int) -> None:
     if n < 0:
         raise TaskError(f"number of maps must be >= 0, got {n}")
@@ -115,7 +144,8 @@ def draw_routable(
     fill_prob: float,
     smooth_iters: int,
     rule: SmoothingRule = SmoothingRule(),
-    max_draws: int = 1000,
+    max_draws: int = 10_000,
+    inflation: int = ROUTE_INFLATION,
 ) -> tuple[np.ndarray, int]:
     """:func:`generate_grids` that also returns how many automaton maps were drawn."""
     _check_params(n, fill_prob, smooth_iters)
@@ -125,14 +155,14 @@ def draw_routable(
         rate = (accepted + 1) / (drawn + 1)
         batch = int(min(max((n - n_kept) / rate * 1.1, 16), 16384))
         grids = cellular_automaton(rng, batch, fill_prob, smooth_iters, rule)
-        ok = has_route(grids)
+        ok = acceptable(grids, inflation)
         drawn += batch
         accepted += int(ok.sum())
         take = grids[ok][: n - n_kept]
         kept.append(take)
         n_kept += len(take)
         if n_kept < n and drawn >= max_draws * max(n, 1):
-            raise TaskError(f"p={fill_prob}, s={smooth_iters}: only {accepted} of {drawn} maps had a route")
+            raise TaskError(f"p={fill_prob}, s={smooth_iters}: only {accepted} of {drawn} maps were accepted")
     return np.concatenate(kept), drawn
 
 
@@ -142,7 +172,8 @@ def generate_grids(
     fill_prob: float,
     smooth_iters: int,
     rule: SmoothingRule = SmoothingRule(),
-    max_draws: int = 1000,
+    max_draws: int = 10_000,
+    inflation: int = ROUTE_INFLATION,
 ) -> np.ndarray:
     """``n`` routable BARN grids ``[n, 30, 30]`` bool (automaton with rejection).
 
@@ -156,8 +187,9 @@ def generate_grids(
         smooth_iters: smoothing passes s.
         rule: smoothing thresholds.
         max_draws: give up (``TaskError``) after drawing ``max_draws * max(n, 1)`` maps.
+        inflation: route clearance in lattice cells of the acceptance test (:func:`acceptable`).
     """
-    return draw_routable(rng, n, fill_prob, smooth_iters, rule, max_draws)[0]
+    return draw_routable(rng, n, fill_prob, smooth_iters, rule, max_draws, inflation)[0]
 
 
 def pair_rngs(seed: int, n_pairs: int) -> list[np.random.Generator]:
@@ -185,8 +217,9 @@ def draw_equal_rounds(
     seed: int,
     n: int,
     rule: SmoothingRule = SmoothingRule(),
-    max_draws: int = 1000,
+    max_draws: int = 10_000,
     block: int | None = None,
+    inflation: int = ROUTE_INFLATION,
 ) -> EqualDraws:
     """``n`` routable maps from draw rounds of one automaton map per ``(p, s)`` pair.
 
@@ -210,12 +243,12 @@ def draw_equal_rounds(
     rounds = accepted = 0
     while accepted < n:
         if rounds * len(pairs) >= max_draws * max(n, 1):
-            raise TaskError(f"equal-draws design: only {accepted} of {rounds * len(pairs)} maps had a route")
+            raise TaskError(f"equal-draws design: only {accepted} of {rounds * len(pairs)} maps were accepted")
         rate = (accepted + 1) / (rounds * len(pairs) + 1)
         k = block or int(min(max((n - accepted) / (rate * len(pairs)) * 1.1, 16), 8192))
         for j, ((p, s), rng) in enumerate(zip(pairs, rngs)):
             grids = cellular_automaton(rng, k, p, s, rule)
-            ok = np.flatnonzero(has_route(grids))
+            ok = np.flatnonzero(acceptable(grids, inflation))
             found_rounds.append(rounds + ok)
             found_pairs.append(np.full(len(ok), j))
             found_grids.append(grids[ok])
@@ -228,7 +261,7 @@ def draw_equal_rounds(
     return EqualDraws(grids=np.concatenate(found_grids)[keep], pair=pair_of[keep], rounds=used)
 
 
-#: ``generate_taskset`` designs: routable maps out of equal draws per pair, or a fixed count per pair
+#: ``generate_taskset`` designs: accepted maps out of equal draws per pair, or a fixed count per pair
 DESIGNS: tuple[str, ...] = ("equal_draws", "per_pair")
 
 
@@ -236,36 +269,43 @@ def generate_taskset(
     seed: int = 0,
     n_per_pair: int = MAPS_PER_PAIR,
     with_metrics: bool = True,
-    design: str = "equal_draws",
+    design: str = "per_pair",
     n_maps: int | None = None,
+    inflation: int = ROUTE_INFLATION,
 ) -> TaskSet:
     """A BARN design set over the 12 ``(p, s)`` pairs of :func:`parameter_pairs`.
 
     Designs:
 
-    - ``"equal_draws"`` (default): ``n_maps`` routable maps (default ``12 * n_per_pair``) out of
-      rounds of one draw per pair (:func:`draw_equal_rounds`), so each pair's count follows its
-      acceptance rate; this matches the published BARN set (``docs/maps.md``).
-    - ``"per_pair"``: exactly ``n_per_pair`` routable maps per pair (rejection per pair).
+    - ``"per_pair"`` (default): exactly ``n_per_pair`` accepted maps per pair (rejection per
+      pair), as BARN's 12 x 25 worlds; with the default ``inflation`` this matches the
+      published set's obstacle count (``docs/maps.md``).
+    - ``"equal_draws"``: ``n_maps`` accepted maps (default ``12 * n_per_pair``) out of rounds of
+      one draw per pair (:func:`draw_equal_rounds`), so each pair's count follows its
+      acceptance rate.
 
     Tasks are ordered pair by pair (p major, then s) and named ``gen_p0.20_s3_0004`` (index
     within the pair). With ``with_metrics`` the shortest paths, their lengths and the five
     difficulty metrics are filled in; ``split`` is left unassigned (see
-    :func:`barn_nav.maps.dataset.assign_split`).
+    :func:`barn_nav.maps.dataset.assign_split`). ``inflation`` is the acceptance test's route
+    clearance in lattice cells (:func:`acceptable`; 0: the robot's C-space route only).
     """
     if design not in DESIGNS:
         raise TaskError(f"unknown design {design!r} (expected one of {', '.join(DESIGNS)})")
     pairs = parameter_pairs()
-    attrs = {"source": "generator", "seed": int(seed), "design": design}
+    attrs = {"source": "generator", "seed": int(seed), "design": design, "inflation": int(inflation)}
     if design == "per_pair":
         if n_maps is not None:
             raise TaskError("the per_pair design takes n_per_pair, not n_maps")
-        grids = np.concatenate([generate_grids(rng, n_per_pair, p, s) for (p, s), rng in zip(pairs, pair_rngs(seed, len(pairs)))])
+        grids = np.concatenate([
+            generate_grids(rng, n_per_pair, p, s, inflation=inflation)
+            for (p, s), rng in zip(pairs, pair_rngs(seed, len(pairs)))
+        ])
         pair = np.repeat(np.arange(len(pairs)), n_per_pair)
         attrs["n_per_pair"] = int(n_per_pair)
     else:
         n_maps = len(pairs) * n_per_pair if n_maps is None else n_maps
-        drawn = draw_equal_rounds(seed, n_maps)
+        drawn = draw_equal_rounds(seed, n_maps, inflation=inflation)
         grids, pair = drawn.grids, drawn.pair
         attrs.update(n_maps=int(n_maps), rounds=drawn.rounds)
     index_in_pair = np.arange(len(pair)) - np.searchsorted(pair, pair)
@@ -287,21 +327,22 @@ def generate_taskset(
     return ts
 
 
-def acceptance_rates(seed: int = 0, n: int = 2000) -> np.ndarray:
-    """Fraction of automaton maps with a route, per pair of :func:`parameter_pairs`, ``[12]``."""
+def acceptance_rates(seed: int = 0, n: int = 2000, inflation: int = ROUTE_INFLATION) -> np.ndarray:
+    """Fraction of automaton maps :func:`acceptable`, per pair of :func:`parameter_pairs`, ``[12]``."""
     pairs = parameter_pairs()
-    return np.array(
-        [has_route(cellular_automaton(rng, n, p, s)).mean() for (p, s), rng in zip(pairs, pair_rngs(seed, len(pairs)))]
-    )
+    return np.array([
+        acceptable(cellular_automaton(rng, n, p, s), inflation).mean()
+        for (p, s), rng in zip(pairs, pair_rngs(seed, len(pairs)))
+    ])
 
 
-def bench_maps(n: int = 100_000, seed: int = 0, design: str = "equal_draws") -> dict[str, float]:
-    """Time the generation incl. rejection of ``n`` routable maps (grids only, no paths).
+def bench_maps(n: int = 3000, seed: int = 0, design: str = "per_pair") -> dict[str, float]:
+    """Time the generation incl. rejection of ``n`` accepted maps (grids only, no paths).
 
-    ``design`` as in :func:`generate_taskset`: ``"equal_draws"`` (the default set's design) or
-    ``"per_pair"`` (``n`` spread evenly over the 12 pairs). Returns ``{"maps", "seconds",
+    ``design`` as in :func:`generate_taskset`: ``"per_pair"`` (the default set's design, ``n``
+    spread evenly over the 12 pairs) or ``"equal_draws"``. Returns ``{"maps", "seconds",
     "maps_per_s", "draws_per_map"}``; ``draws_per_map`` is the number of automaton maps drawn per
-    accepted (routable) map.
+    accepted map.
     """
     if design not in DESIGNS:
         raise TaskError(f"unknown design {design!r} (expected one of {', '.join(DESIGNS)})")

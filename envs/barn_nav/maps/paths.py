@@ -232,6 +232,51 @@ def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
     return out
 
 
+#: BARN's route inflation: lattice cells of clearance the generator asks of a route (Chebyshev)
+ROUTE_INFLATION: int = 2
+
+
+def has_inflated_route(grids: np.ndarray, inflation: int = ROUTE_INFLATION) -> np.ndarray:
+    """Whether each task has a lattice route clear of obstacles by ``inflation`` cells, ``[N]`` bool.
+
+    The occupancy lattice is dilated by a ``(2 inflation + 1)``-cell square (cells beyond the
+    wall rows count as filled, beyond the open edges as empty); a task passes when one
+    8-connected component of the free cells touches both the entry column ``c = 0`` and the
+    exit column ``c = 29``. Every route cell is then at least ``inflation + 1`` cells
+    (Chebyshev) from every cylinder centre: 0.45 m for the default 2, against the robot's
+    0.408 m circumscribed radius plus a cylinder's radius, so the robot passes in any heading.
+
+    This is the BARN generator's acceptance rule as the published worlds show it: all 300 of
+    them pass it, only 27% pass it with ``inflation=3``, and with it 25 maps per pair reproduce
+    their obstacle count (``docs/maps.md``). :func:`has_route` (the robot's own C-space, 0.29 m)
+    accepts narrower gaps that none of the published worlds has. ``inflation=0`` tests the
+    bare lattice.
+
+    Args:
+        grids: ``[N, 30, 30]`` (or one ``[30, 30]``) occupancy.
+        inflation: clearance in lattice cells (>= 0).
+    """
+    from scipy import ndimage
+
+    grids = validate_grids(grids)
+    if inflation < 0:
+        raise ValueError(f"inflation must be >= 0, got {inflation}")
+    k = int(inflation)
+    padded = np.pad(grids, ((0, 0), (k, k), (0, 0)), constant_values=True)
+    padded = np.pad(padded, ((0, 0), (0, 0), (k, k)), constant_values=False)
+    if k:
+        padded = ndimage.binary_dilation(padded, np.ones((1, 2 * k + 1, 2 * k + 1), dtype=bool))
+    free = ~padded[:, k : k + GRID_SIZE, k : k + GRID_SIZE]
+    in_plane = np.zeros((3, 3, 3), dtype=bool)
+    in_plane[1] = True  # 8-connected within a map, never across maps
+    labels, count = ndimage.label(free, structure=in_plane)
+    touches_entry = np.zeros(count + 1, dtype=bool)
+    touches_entry[labels[:, :, 0].ravel()] = True
+    touches_entry[0] = False
+    through = touches_entry[labels[:, :, -1]]  # [N, 30]: exit cells in an entry-reaching component
+    return through.any(axis=1)
+
+
 # ---------------------------------------------------------------- shortest paths
 def _node_xy(i: np.ndarray, k: np.ndarray) -> np.ndarray:
     return np.stack([FIELD_X0 + RASTER_STEP * i, FIELD_Y0 + RASTER_STEP * (START_ROW + k)], axis=-1)
