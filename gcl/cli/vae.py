@@ -62,9 +62,10 @@ def training_grids(data) -> np.ndarray:
         grids = _taskset(data.taskset).subset("train").grids
     elif data.source == "generated":
         from barn_nav.maps.generator import generate_grids
+        from barn_nav.maps.paths import ROUTE_INFLATION
 
         rng = np.random.default_rng(int(data.seed))
-        inflation = int(data.get("inflation", 0))
+        inflation = int(data.get("inflation", ROUTE_INFLATION))
         grids = np.concatenate([generate_grids(rng, int(data.n_per_pair), float(p), int(s), inflation=inflation)
                                 for p in data.fill_probs for s in data.smooth_iters])
     else:

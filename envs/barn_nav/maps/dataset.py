@@ -23,7 +23,7 @@ from barn_nav.maps.taskset import SPLITS, TaskError, TaskSet
 TRAIN_FRACTION: float = 0.7
 DEFAULT_SEED: int = 0
 DEFAULT_DESIGN: str = "per_pair"
-#: maps in the default set (12 pairs x 25 maps on average)
+#: maps in the default set (12 pairs x 25 maps)
 DEFAULT_SIZE: int = 300
 #: tolerance of the half-up rounding of train shares (0.7 * 25 must round like 17.5)
 _ROUND_EPS: float = 1e-9

@@ -112,10 +112,12 @@ def cellular_automaton(
 def acceptable(grids: np.ndarray, inflation: int = ROUTE_INFLATION) -> np.ndarray:
     """The generator's acceptance test, ``[N, 30, 30] -> [N]`` bool: an inflated lattice route
     (:func:`~barn_nav.maps.paths.has_inflated_route`) and the robot's C-space route
-    (:func:`~barn_nav.maps.paths.has_route`, which the reward's route distance needs)."""
-    ok = has_inflated_route(grids, inflation) if inflation > 0 else np.ones(len(grids), dtype=bool)
-    if ok.any():
-        ok[ok] = has_route(grids[ok])
+    (:func:`~barn_nav.maps.paths.has_route`, which the reward's route distance needs), the
+    latter tested only on the maps that pass the former. With ``inflation=0`` this is
+    ``has_route`` alone: a C-space route always keeps a lattice route (each of its points lies
+    within 0.11 m of a cell centre, which a cylinder 0.29 m away cannot occupy)."""
+    ok = has_inflated_route(grids, inflation)
+    ok[ok] = has_route(grids[ok])
     return ok
 
 
