@@ -52,6 +52,8 @@ class BenchResult:
         steps_per_s: env-steps per second, ``num_envs * steps / run_s``.
         peak_torch_mb: ``torch.cuda.max_memory_allocated`` (MiB), ``None`` off CUDA.
         peak_jax_mb: JAX device ``peak_bytes_in_use`` (MiB), ``None`` where JAX does not report it.
+        batch: worlds per jitted call of the reference when it steps its worlds in sub-batches
+            (``None``: all in one call, and for the env).
     """
 
     name: str
@@ -65,6 +67,7 @@ class BenchResult:
     steps_per_s: float
     peak_torch_mb: float | None
     peak_jax_mb: float | None
+    batch: int | None = None
 
 
 def _jax_peak_mb() -> float | None:
@@ -101,7 +104,7 @@ def _torch_peak_mb(device) -> float | None:
 
 
 def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, device=None, seed: int = 0,
-              tasks=None) -> BenchResult:
+              tasks=None, sim: dict | None = None) -> BenchResult:
     """Time ``BarnNavEnv.step_and_maybe_reset`` with random on-device actions.
 
     Args:
@@ -111,14 +114,17 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
         device: torch device (default: the backend's default).
         seed: env and action seed.
         tasks: the env's task pool (``None``: default train split).
+        sim: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults.
     """
     import torch
 
     from barn_nav.env import BarnNavEnv
+    from barn_nav.sim.config import SimConfig
 
     torch.manual_seed(seed)
     t0 = time.perf_counter()
-    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed)
+    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
+                     sim=SimConfig.from_dict(sim))
     dev = env.device
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
@@ -158,12 +164,15 @@ class PartTiming:
     steps_per_s: float
 
 
-#: (chunk, obstacles_first) layouts of the JAX ray caster timed by ``gcl bench parts --lidar-variants``
-LIDAR_VARIANTS: tuple[tuple[int, bool], ...] = tuple((c, f) for f in (False, True) for c in (0, 16, 32, 64, 128))
+#: (chunk, obstacles_first, skip_parked, disjoint) layouts of the JAX ray caster timed by
+#: ``gcl bench parts --lidar-variants``
+LIDAR_VARIANTS: tuple[tuple[int, bool, bool, bool], ...] = (
+    tuple((0, f, False, d) for f in (False, True) for d in (False, True))
+    + tuple((c, f, skip, d) for d in (False, True) for skip in (True, False) for f in (False, True) for c in (32, 64)))
 
 
 def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, device=None, seed: int = 0,
-                    tasks=None, lidar_variants: bool = False) -> list[PartTiming]:
+                    tasks=None, lidar_variants: bool = False, sim: dict | None = None) -> list[PartTiming]:
     """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
 
     Each part is called once untimed, then ``reps`` times between device syncs. For every
@@ -174,15 +183,18 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
     ``reset_rows`` with cached and with computed route fields; and the route-cache lookup.
     ``lidar_variants`` (``mjx``) adds the lidar scan under every layout of :data:`LIDAR_VARIANTS`
-    (``SimConfig.lidar_chunk`` x ``SimConfig.lidar_obstacles_first``).
+    (``SimConfig.lidar_*``). ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ
+    from the defaults.
     """
     import torch
     from tensordict import TensorDict
 
     from barn_nav.env import BarnNavEnv
+    from barn_nav.sim.config import SimConfig
 
     torch.manual_seed(seed)
-    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed)
+    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
+                     sim=SimConfig.from_dict(sim))
     dev, sim = env.device, env.sim_backend
     td = env.reset()
     if hasattr(sim, "warmup"):
@@ -228,31 +240,34 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
               lambda: collides(state.pose, state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
         if lidar_variants:
-            for chunk, first in LIDAR_VARIANTS:
-                variant = jax.jit(partial(core.scan, chunk=chunk, obstacles_first=first))
+            for chunk, first, skip, disjoint in LIDAR_VARIANTS:
+                variant = jax.jit(partial(core.scan, chunk=chunk, obstacles_first=first, skip_parked=skip,
+                                          disjoint=disjoint))
                 layout = "[K, N, B]" if first else "[N, B, K]"
-                timed(f"  lidar scan, chunk {chunk}, {layout}", lambda v=variant: v(state.pose, state.obstacles))
-        size = mjx_mod._bucket(1, num_envs)
+                loop = ", to fullest" if chunk and skip else (", all slots" if chunk else "")
+                timed(f"  lidar scan, chunk {chunk}, {layout}{loop}{', near root' if disjoint else ''}",
+                      lambda v=variant: v(state.pose, state.obstacles))
+        size = sim.bucket
         count = max(1, num_envs // 16)
         mask = torch.zeros(num_envs, dtype=torch.bool, device=dev)
         mask[:count] = True
         grids = env.tasks[torch.arange(num_envs, device=dev) % len(env.tasks)]
         sim.reset(torch.ones(num_envs, dtype=torch.bool, device=dev), grids)  # their route fields are cached now
-        timed(f"backend.reset of {count} envs", lambda: sim.reset(mask, grids))
+        timed(f"backend.reset of {count} envs", lambda: sim.reset(mask, grids, check_tasks=False))
         given = TensorDict({"_reset": mask[:, None], "task": grids & mask[:, None, None]}, batch_size=[num_envs],
                            device=dev)
         timed(f"env.reset of {count} envs (TorchRL partial reset)", lambda: env.reset(given.clone()))
         rows = torch.full((size,), num_envs, dtype=torch.int32, device=dev)
         rows[:count] = torch.arange(count, dtype=torch.int32, device=dev)
-        row_grids = grids[:size].contiguous()
-        jrows, jgrids = mjx_mod.to_jax(rows), mjx_mod.to_jax(row_grids)
+        jrows, jgrids = mjx_mod.to_jax(rows), mjx_mod.to_jax(grids[:size].contiguous())
         if sim.route_cache is not None:
-            _, slot, _ = sim.route_cache.lookup(row_grids)
-            fields = mjx_mod.to_jax(sim.route_cache.fields[slot].contiguous())
+            lookup = jax.jit(mjx_mod.route_cache_lookup)
+            _, slot, _ = lookup(sim.route_cache, jgrids)
+            fields = sim.route_cache.fields[slot]
             timed(f"reset_rows, {size} rows, cached fields", lambda: sim._reset_rows(sim.state, jrows, jgrids, fields))
             timed(f"reset_rows, {size} rows, computed fields", lambda: sim._reset_rows(sim.state, jrows, jgrids),
                   max(1, reps // 10))
-            timed(f"route cache lookup, {size} rows", lambda: sim.route_cache.lookup(row_grids))
+            timed(f"route cache lookup, {size} rows", lambda: lookup(sim.route_cache, jgrids))
         else:
             timed(f"reset_rows, {size} rows", lambda: sim._reset_rows(sim.state, jrows, jgrids))
     return timings
@@ -358,8 +373,21 @@ def _reference_step_fn(model, sim, reward):
     return batched, d0, jax.jit(rand_actions, static_argnums=1)
 
 
-def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, tasks=None) -> BenchResult:
-    """Time the naive MJX reference (see the module docstring) on the pool's first task."""
+def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, tasks=None,
+                    batch: int | None = None) -> BenchResult:
+    """Time the naive MJX reference (see the module docstring) on the pool's first task.
+
+    Args:
+        num_envs: reference worlds.
+        steps: timed control steps.
+        seed: action seed.
+        tasks: task pool (``None``: default train split); the first task is driven.
+        batch: worlds per jitted call (``None``: all). With ``batch < num_envs`` every control
+            step calls the same jitted step on ``ceil(num_envs / batch)`` sub-batches in turn, so
+            memory stays that of ``batch`` worlds (the reference needs about 5.6 MiB per world);
+            the sub-batch calls are dispatched without waiting, so a saturated GPU does the same
+            work per world as one large call.
+    """
     import barn_nav.sim  # noqa: F401  (the same XLA settings as the env, before jax loads)
     import jax
     import mujoco
@@ -367,31 +395,40 @@ def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, task
     from barn_nav.env import task_tensor
     from barn_nav.sim.config import RewardConfig, SimConfig
 
+    if batch is not None and batch < 1:
+        raise ValueError(f"reference batch must be at least 1, got {batch}")
     sim, reward = SimConfig(), RewardConfig()
     t0 = time.perf_counter()
     grid = task_tensor(tasks)[0].numpy()
     model = mujoco.MjModel.from_xml_string(reference_mjcf(grid, sim))
     step, d0, rand_actions = _reference_step_fn(model, sim, reward)
-    data = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x, (num_envs, *x.shape)), d0)
-    t = jax.numpy.zeros(num_envs, dtype=jax.numpy.int32)
+    sizes = [min(batch or num_envs, num_envs - start) for start in range(0, num_envs, batch or num_envs)]
+    parts = [(jax.tree_util.tree_map(lambda x, n=n: jax.numpy.broadcast_to(x, (n, *x.shape)), d0),
+              jax.numpy.zeros(n, dtype=jax.numpy.int32)) for n in sizes]
     key = jax.random.PRNGKey(seed)
     setup_s = time.perf_counter() - t0
 
+    def control_step(parts, key):
+        out, obs = [], None
+        for (data, t), n in zip(parts, sizes):
+            key, sub = jax.random.split(key)
+            data, t, obs = step(data, t, rand_actions(sub, n))
+            out.append((data, t))
+        return out, obs, key
+
     t0 = time.perf_counter()
-    key, sub = jax.random.split(key)
-    data, t, obs = step(data, t, rand_actions(sub, num_envs))
-    jax.block_until_ready(obs)
+    parts, obs, key = control_step(parts, key)
+    jax.block_until_ready((parts, obs))
     compile_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     for _ in range(steps):
-        key, sub = jax.random.split(key)
-        data, t, obs = step(data, t, rand_actions(sub, num_envs))
-    jax.block_until_ready((data, obs))
+        parts, obs, key = control_step(parts, key)
+    jax.block_until_ready((parts, obs))
     run_s = time.perf_counter() - t0
     device = str(jax.local_devices()[0])
     return BenchResult("reference", "mjx", device, num_envs, steps, setup_s, compile_s, run_s,
-                       num_envs * steps / run_s, None, _jax_peak_mb())
+                       num_envs * steps / run_s, None, _jax_peak_mb(), sizes[0] if len(sizes) > 1 else None)
 
 
 # ---------------------------------------------------------------- running both
@@ -432,7 +469,8 @@ def format_table(results: list[BenchResult]) -> str:
     for r in results:
         rate = f"{r.steps_per_s:,.0f}" if r.steps_per_s >= 100 else f"{r.steps_per_s:.2f}"
         ratio = f"{env_rate[r.num_envs] / r.steps_per_s:.2f}x" if r.num_envs in env_rate else "-"
-        rows.append([r.name, r.backend, r.device, str(r.num_envs), str(r.steps), rate, f"{r.compile_s:.2f}",
+        name = r.name if r.batch is None else f"{r.name} ({math.ceil(r.num_envs / r.batch)} x {r.batch})"
+        rows.append([name, r.backend, r.device, str(r.num_envs), str(r.steps), rate, f"{r.compile_s:.2f}",
                      f"{r.setup_s:.2f}", mb(r.peak_torch_mb), mb(r.peak_jax_mb), ratio])
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]

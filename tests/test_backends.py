@@ -243,6 +243,20 @@ def test_jax_lidar_variants_equal_numpy_twin():
             got = ray_circle_ranges(f32(origin), f32(yaw), f32(centres), f32(angles), 0.3, 5.0,
                                     chunk=chunk, num_valid=num_valid, obstacles_first=obstacles_first)
             np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
+    # disjoint circles (a lattice like BARN's, radius = half the spacing), one laser inside a circle
+    lattice = np.stack(np.meshgrid(np.arange(-3, 4) * 0.6, np.arange(-3, 4) * 0.6), -1).reshape(-1, 2)
+    keep = rng.random((3, len(lattice))) < 0.5
+    keep[0, 24] = True
+    disjoint = np.where(keep[..., None], lattice[None], 100.0 + np.arange(len(lattice))[:, None])
+    origin = origin.copy()
+    origin[0] = lattice[24] + [0.05, -0.1]  # laser 0 inside the circle at lattice point 24
+    want = ray_circle_ranges_np(origin, yaw, disjoint, angles, 0.3, 5.0)
+    assert (want[0] < 0.3 + 0.12).all()  # its far wall, on every beam
+    for chunk, num_valid in [(0, None), (16, None), (16, 49)]:
+        for obstacles_first in (False, True):
+            got = ray_circle_ranges(f32(origin), f32(yaw), f32(disjoint), f32(angles), 0.3, 5.0, chunk=chunk,
+                                    num_valid=num_valid, obstacles_first=obstacles_first, disjoint=True)
+            np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
 
 
 def test_bad_input(backends):

@@ -16,10 +16,11 @@ def test_bench_env_reports_positive_throughput(capsys):
 
 
 def test_bench_env_times_each_size_and_the_reference_beside_it(capsys):
-    assert main(["bench", "env", "--backend", "mjx", "--device", "cpu", "--num-envs", "2", "4", "--steps", "2",
-                 "--reference-steps", "1", "--reference-max-envs", "2", "--json"]) == 0
-    rows = [(r["name"], r["num_envs"]) for r in json.loads(capsys.readouterr().out)]
-    assert rows == [("env", 2), ("reference", 2), ("env", 4)]  # no reference above --reference-max-envs
+    assert main(["bench", "env", "--backend", "mjx", "--device", "cpu", "--num-envs", "3", "4", "--steps", "2",
+                 "--reference-steps", "1", "--reference-max-envs", "3", "--reference-batch", "2", "--json"]) == 0
+    rows = [(r["name"], r["num_envs"], r["batch"]) for r in json.loads(capsys.readouterr().out)]
+    # no reference above --reference-max-envs; its 3 worlds are stepped as sub-batches of 2 and 1
+    assert rows == [("env", 3, None), ("reference", 3, 2), ("env", 4, None)]
     assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--no-reference"]) == 0
     table = capsys.readouterr().out.splitlines()
     assert table[0].endswith("env / this") and table[2].endswith("1.00x")
@@ -44,8 +45,10 @@ def test_bench_parts_lidar_variants_time_every_layout(capsys):
                  "--lidar-variants", "--json"]) == 0
     parts = {p["part"]: p["ms"] for p in json.loads(capsys.readouterr().out)}
     variants = [name for name in parts if name.startswith("  lidar scan, chunk")]
-    assert len(variants) == 10 and all(parts[name] > 0 for name in variants)
-    assert "  lidar scan, chunk 32, [K, N, B]" in variants and "  lidar scan, chunk 0, [N, B, K]" in variants
+    assert len(variants) == 20 and all(parts[name] > 0 for name in variants)
+    assert "  lidar scan, chunk 32, [K, N, B], to fullest" in variants and "  lidar scan, chunk 0, [N, B, K]" in variants
+    assert "  lidar scan, chunk 64, [N, B, K], all slots" in variants
+    assert "  lidar scan, chunk 32, [K, N, B], to fullest, near root" in variants
 
 
 def test_bench_maps_reports_generation_rate(capsys):
@@ -75,3 +78,13 @@ def test_bench_train_times_real_iterations_and_leaves_no_run_behind(capsys, tmp_
 def test_bench_train_rejects_a_bad_override(capsys):
     assert main(["bench", "train", "--iterations", "1", "preset=smoke", "trainer.no_such_key=1"]) == 2
     assert "no_such_key" in capsys.readouterr().err
+
+
+def test_bench_sim_settings_reach_the_env_and_bad_ones_are_refused(capsys):
+    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--no-reference",
+                 "--sim", "lidar_chunk=0", "--sim", "max_range=5", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["steps_per_s"] > 0
+    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--sim", "lidar_chunks=0"]) == 2
+    assert "unknown key 'lidar_chunks'" in capsys.readouterr().err
+    assert main(["bench", "parts", "--backend", "mujoco", "--num-envs", "2", "--sim", "lidar_chunk"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err

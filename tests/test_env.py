@@ -11,6 +11,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 from barn_nav import geometry as geo
 from barn_nav.env import BarnNavEnv
 from barn_nav.maps import TaskError
+from barn_nav.sim.config import SimConfig
 
 N = 3
 BACKENDS = ("mjx", "mujoco")
@@ -135,6 +136,23 @@ def test_bad_task_raises_task_error(env, task, match):
     td = TensorDict({"task": task}, batch_size=[N])
     with pytest.raises(TaskError, match=match):
         env.reset(td)
+
+
+def test_task_that_does_not_fit_the_scene_is_an_error():
+    sim = SimConfig(max_interior_obstacles=100)
+    crowded = geo.open_field()
+    crowded[1:5] = True  # 120 interior cells
+    with pytest.raises(TaskError, match=r"task pool: task 1 has 120 occupied interior cells.*100 obstacle slots"):
+        BarnNavEnv(1, backend="mujoco", tasks=np.stack([geo.open_field(), crowded]), sim=sim)
+    env = BarnNavEnv(2, backend="mujoco", tasks=geo.open_field()[None], sim=sim)
+    env.reset()
+    tasks = np.zeros((2, 30, 30), bool)
+    tasks[1] = crowded
+    with pytest.raises(TaskError, match=r"reset 'task': task 1 has 120 occupied interior cells"):
+        reset_with(env, tasks)
+    tasks[1, 29, 3] = False
+    with pytest.raises(TaskError, match="side-wall"):
+        reset_with(env, tasks)
 
 
 def test_bad_task_pool_raises_task_error():

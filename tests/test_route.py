@@ -118,12 +118,12 @@ def test_mjx_route_cache_gives_the_computed_fields():
     first = pool[[0, 1, 2, 0]]
     for backend in (cached, reference):
         backend.reset(everyone, first)
-    assert cached.route_cache.count == 3  # env 3 repeats task 0: kept once
+    assert int(cached.route_cache.count) == 3  # env 3 repeats task 0: kept once
     # every row known now: the fields come from the cache, and match a fresh computation
     again = pool[[2, 0, 1, 1]]
     for backend in (cached, reference):
         backend.reset(everyone, again)
-    assert cached.route_cache.count == 3
+    assert int(cached.route_cache.count) == 3
     np.testing.assert_array_equal(np.asarray(cached.state.route_field), np.asarray(reference.state.route_field))
     action = torch.tensor([[1.0, 0.5]] * 4)
     torch.testing.assert_close(cached.step(action)["reward"], reference.step(action)["reward"])
@@ -133,21 +133,31 @@ def test_mjx_route_cache_gives_the_computed_fields():
     mask = torch.tensor([False, False, True, False])
     for backend in (cached, reference):
         backend.reset(mask, new)
-    assert cached.route_cache.count == 4
+    assert int(cached.route_cache.count) == 4
     np.testing.assert_array_equal(np.asarray(cached.state.route_field), np.asarray(reference.state.route_field))
 
 
 def test_route_cache_starts_over_when_full():
-    from barn_nav.sim.mjx_backend import RouteFieldCache
+    import jax.numpy as jnp
 
-    cache = RouteFieldCache(2, (1, 1), torch.device("cpu"))
-    grids = torch.zeros(3, 30, 30, dtype=torch.bool)
+    from barn_nav.sim.mjx_backend import new_route_cache, route_cache_insert, route_cache_keys, route_cache_lookup
+
+    cache = new_route_cache(2, (1, 1))
+    grids = np.zeros((3, 30, 30), bool)
     grids[1, 0, 0] = grids[2, 0, 1] = True
-    fields = torch.arange(3.0).reshape(3, 1, 1)
-    cache.insert(cache.key(grids[:2]), grids[:2], fields[:2])
-    _, slot, hit = cache.lookup(grids)
-    assert hit.tolist() == [True, True, False] and slot[:2].tolist() == [0, 1]
-    cache.insert(cache.key(grids[2:]), grids[2:], fields[2:])
-    _, slot, hit = cache.lookup(grids)
-    assert cache.count == 1 and hit.tolist() == [False, False, True]
-    assert float(cache.fields[slot[2]]) == 2.0
+    grids = jnp.asarray(grids)
+    fields = jnp.arange(3.0).reshape(3, 1, 1)
+    # rows 0 and 1 are new; row 1 twice in one insertion is kept once
+    rows = jnp.asarray([0, 1, 1])
+    cache = route_cache_insert(cache, route_cache_keys(cache, grids[rows]), grids[rows], fields[rows],
+                               jnp.asarray([True, True, True]))
+    _, slot, hit = route_cache_lookup(cache, grids)
+    assert int(cache.count) == 2 and hit.tolist() == [True, True, False] and slot[:2].tolist() == [0, 1]
+    cache = route_cache_insert(cache, route_cache_keys(cache, grids[2:]), grids[2:], fields[2:], jnp.asarray([True]))
+    _, slot, hit = route_cache_lookup(cache, grids)
+    assert int(cache.count) == 1 and hit.tolist() == [False, False, True]
+    assert float(cache.fields[slot[2], 0, 0]) == 2.0
+    # a held key with a different grid behind it (a hash collision) is not a hit
+    forged = cache._replace(keys=cache.keys.at[0].set(route_cache_keys(cache, grids[1:2])[0]),
+                            grids=cache.grids.at[0].set(grids[0]))
+    assert route_cache_lookup(forged, grids[1:2])[2].tolist() == [False]

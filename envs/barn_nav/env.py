@@ -57,6 +57,7 @@ from torchrl.envs import EnvBase
 
 from barn_nav.geometry import GRID_SIZE
 from barn_nav.maps import TaskError, TaskSet, validate_grids
+from barn_nav.mjcf import check_slot_tasks, misfit_slot_tasks, raise_slot_misfit
 from barn_nav.sim.config import RewardConfig, SimConfig
 
 BACKENDS = ("mjx", "mujoco")
@@ -163,6 +164,9 @@ class BarnNavEnv(EnvBase):
         self.reward_config = reward if reward is not None else RewardConfig()
         self.check_actions = bool(check_actions)
         self.tasks = task_tensor(tasks).to(device)
+        # checked once here, so resets that draw from the pool need no check (no host sync)
+        check_slot_tasks(torch.ones(len(self.tasks), dtype=torch.bool, device=device), self.tasks,
+                         self.sim.max_interior_obstacles, source="the env's task pool")
         self._rng = torch.Generator(device=device)
         self._rng.manual_seed(int(seed))
         self._backend = _make_backend(backend, num_envs, self.sim, self.reward_config, device, int(seed))
@@ -223,16 +227,19 @@ class BarnNavEnv(EnvBase):
         if given is not None:
             given = self._check_task_rows(given)
             has_task = given.flatten(1).any(1)
-            stray = has_task & ~mask
-            if stray.any():
-                env = int(stray.nonzero()[0, 0])
-                raise ValueError(f"reset tensordict gives a task for env {env}, which is not being reset")
+            stray = has_task & ~mask  # rows given for envs not being reset, or tasks that do not fit the scene
+            misfit = has_task & misfit_slot_tasks(given, self.sim.max_interior_obstacles)
+            if (stray | misfit).any():  # one host sync for both checks
+                if stray.any():
+                    env = int(stray.nonzero()[0, 0])
+                    raise ValueError(f"reset tensordict gives a task for env {env}, which is not being reset")
+                raise_slot_misfit(has_task, given, self.sim.max_interior_obstacles, source="reset 'task'")
             new_tasks = torch.where(has_task[:, None, None], given, new_tasks)
             new_index = torch.where(has_task, torch.full_like(draw, -1), draw)
         self.current_tasks = torch.where(mask[:, None, None], new_tasks, self.current_tasks)
         self.current_task_index = torch.where(mask, new_index, self.current_task_index)
 
-        out = self._backend.reset(mask, self.current_tasks)
+        out = self._backend.reset(mask, self.current_tasks, check_tasks=False)
         td = self._observation(out)
         false = torch.zeros(n, 1, dtype=torch.bool, device=dev)
         td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})

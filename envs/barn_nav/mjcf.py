@@ -77,6 +77,18 @@ def parked_slots(num_slots: int) -> np.ndarray:
     return np.stack([PARK_X0 + i, np.full_like(i, PARK_Y)], axis=-1)
 
 
+def misfit_slot_tasks(grids, num_slots: int):
+    """``[N]`` bool: the tasks of ``grids [N, 30, 30]`` that do not fit the slot scene.
+
+    A task fits when its side-wall rows are full and it has at most ``num_slots`` occupied
+    interior cells. Numpy arrays or torch tensors (computed where they live, no host sync).
+    """
+    n = grids.shape[0]
+    walls = grids[:, list(G.WALL_ROWS)].reshape(n, -1).all(-1)
+    count = grids[:, INTERIOR_ROWS].reshape(n, -1).sum(-1)
+    return ~walls | (count > num_slots)
+
+
 def check_slot_tasks(mask, grids, num_slots: int, source: str = "reset") -> None:
     """Raise :class:`TaskError` if a selected task does not fit the slot scene.
 
@@ -88,17 +100,19 @@ def check_slot_tasks(mask, grids, num_slots: int, source: str = "reset") -> None
         num_slots: obstacle slots of the scene (``SimConfig.max_interior_obstacles``).
         source: names the caller in the message.
     """
-    n = grids.shape[0]
-    walls = grids[:, list(G.WALL_ROWS)].reshape(n, -1).all(-1)
-    count = grids[:, INTERIOR_ROWS].reshape(n, -1).sum(-1)
-    bad = mask & (~walls | (count > num_slots))
-    if not bool(bad.any()):
-        return
+    if bool((mask & misfit_slot_tasks(grids, num_slots)).any()):
+        raise_slot_misfit(mask, grids, num_slots, source)
+
+
+def raise_slot_misfit(mask, grids, num_slots: int, source: str = "reset") -> None:
+    """Raise the :class:`TaskError` for the first selected task that does not fit the slot scene."""
+    bad = mask & misfit_slot_tasks(grids, num_slots)
     i = int(np.flatnonzero(np.asarray(bad.cpu() if hasattr(bad, "cpu") else bad))[0])
-    if not bool(walls[i]):
+    if not bool(grids[i][list(G.WALL_ROWS)].all()):
         raise TaskError(f"{source}: task {i} is not a valid BARN task: side-wall rows 0 and 29 must be fully occupied")
+    count = int(grids[i][INTERIOR_ROWS].sum())
     raise TaskError(
-        f"{source}: task {i} has {int(count[i])} occupied interior cells but the scene has {num_slots} "
+        f"{source}: task {i} has {count} occupied interior cells but the scene has {num_slots} "
         f"obstacle slots; raise sim.max_interior_obstacles"
     )
 

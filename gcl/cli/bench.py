@@ -36,6 +36,12 @@ def _add_env_arguments(parser: argparse.ArgumentParser, sizes: bool = False) -> 
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available for mjx, else cpu)")
     parser.add_argument("--tasks", default="default", help="task file for the env's pool, or 'default'")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
+                        help="a SimConfig setting of the env (repeatable), e.g. --sim lidar_chunk=0")
+
+
+#: worlds per jitted call of the naive reference: 4096 x 5.6 MiB fits an 80 GB H100 beside the env
+REFERENCE_BATCH = 4096
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -49,7 +55,11 @@ def _parser() -> argparse.ArgumentParser:
     env.add_argument("--reference-steps", type=int, default=None,
                      help="timed steps of the naive reference (default: min(--steps, 50); it is slow)")
     env.add_argument("--reference-max-envs", type=int, default=None,
-                     help="time the reference only up to this many envs (it needs ~5.6 MiB of GPU memory per env)")
+                     help="time the reference only up to this many envs")
+    env.add_argument("--reference-batch", type=int, default=REFERENCE_BATCH,
+                     help="worlds per jitted call of the reference (it needs ~5.6 MiB of GPU memory per world); "
+                          f"more worlds are stepped as several calls per control step (default {REFERENCE_BATCH}; "
+                          "0: all in one call)")
     env.add_argument("--json", action="store_true", help="print JSON instead of a table")
     parts = sub.add_parser("parts", help="milliseconds per call of each part of one env step")
     _add_env_arguments(parts)
@@ -71,6 +81,26 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _sim_settings(pairs: list[str]) -> dict:
+    """``["lidar_chunk=0", ...]`` -> a checked ``SimConfig`` mapping (values parsed as YAML scalars)."""
+    import yaml
+
+    from barn_nav.maps import TaskError
+    from barn_nav.sim.config import SimConfig
+
+    settings = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise UserError(f"--sim takes KEY=VALUE, got {pair!r}")
+        settings[key] = yaml.safe_load(value)
+    try:
+        SimConfig.from_dict(settings)
+    except (TaskError, TypeError, ValueError) as exc:
+        raise UserError(f"--sim: {exc}") from None
+    return settings
+
+
 def _load_tasks(spec: str):
     from barn_nav.maps import TaskSet
 
@@ -82,16 +112,20 @@ def _load_tasks(spec: str):
 def _bench_env(args) -> int:
     from gcl.bench import format_table, run_isolated
 
+    if args.reference_batch < 0:
+        raise UserError(f"--reference-batch must be 0 (all in one call) or positive, got {args.reference_batch}")
     if min(args.num_envs) < 1 or args.steps < 1:
         raise UserError(f"--num-envs and --steps must be at least 1 (got {args.num_envs}, {args.steps})")
-    tasks = _load_tasks(args.tasks)
+    tasks, sim = _load_tasks(args.tasks), _sim_settings(args.sim)
     results, failures = [], []
     for num_envs in args.num_envs:
         common = dict(num_envs=num_envs, seed=args.seed, tasks=tasks)
-        results.append(run_isolated("env", backend=args.backend, device=args.device, steps=args.steps, **common))
+        results.append(run_isolated("env", backend=args.backend, device=args.device, steps=args.steps, sim=sim,
+                                    **common))
         if args.reference and (args.reference_max_envs is None or num_envs <= args.reference_max_envs):
             try:
-                results.append(run_isolated("reference", steps=args.reference_steps or min(args.steps, 50), **common))
+                results.append(run_isolated("reference", steps=args.reference_steps or min(args.steps, 50),
+                                            batch=args.reference_batch or None, **common))
             except Exception as exc:  # e.g. out of GPU memory: report it, keep the other rows
                 failures.append({"name": "reference", "num_envs": num_envs, "error": _first_line(exc)})
     if args.json:
@@ -115,7 +149,7 @@ def _bench_parts(args) -> int:
         raise UserError(f"--num-envs and --reps must be at least 1 (got {args.num_envs}, {args.reps})")
     parts = run_isolated("parts", backend=args.backend, num_envs=args.num_envs, reps=args.reps,
                          device=args.device, seed=args.seed, tasks=_load_tasks(args.tasks),
-                         lidar_variants=args.lidar_variants)
+                         lidar_variants=args.lidar_variants, sim=_sim_settings(args.sim))
     if args.json:
         print(json.dumps([dataclasses.asdict(p) for p in parts], indent=2))
     else:

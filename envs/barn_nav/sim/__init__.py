@@ -60,8 +60,12 @@ def _describe(x) -> str:
     return f"{getattr(x, 'dtype', type(x).__name__)} {list(getattr(x, 'shape', []))}"
 
 
-def check_reset_args(mask, grids, num_envs: int, num_slots: int, name: str) -> None:
-    """Raise ``TaskError`` unless ``mask [N]`` and ``grids [N, 30, 30]`` are bool tensors fitting the scene."""
+def check_reset_args(mask, grids, num_envs: int, num_slots: int, name: str, check_tasks: bool = True) -> None:
+    """Raise ``TaskError`` unless ``mask [N]`` and ``grids [N, 30, 30]`` are bool tensors fitting the scene.
+
+    ``check_tasks=False`` checks types and shapes only, not that the selected tasks fit the slot
+    scene (that check reads the grids: one host sync on a GPU); for callers that validated them.
+    """
     import torch
 
     from barn_nav import geometry as G
@@ -73,7 +77,8 @@ def check_reset_args(mask, grids, num_envs: int, num_slots: int, name: str) -> N
     want = (num_envs, G.GRID_SIZE, G.GRID_SIZE)
     if not isinstance(grids, torch.Tensor) or grids.dtype != torch.bool or tuple(grids.shape) != want:
         raise TaskError(f"{name}.reset: grids must be a bool tensor of shape {list(want)}, got {_describe(grids)}")
-    check_slot_tasks(mask.to(grids.device), grids, num_slots, source=f"{name}.reset")
+    if check_tasks:
+        check_slot_tasks(mask.to(grids.device), grids, num_slots, source=f"{name}.reset")
 
 
 def check_state_keys(state, name: str) -> None:

@@ -65,6 +65,12 @@ class SimConfig:
         lidar_obstacles_first: the ray caster lays its beam-obstacle terms out obstacles first
             (``[K, N, B]``, reduced over the leading axis) instead of ``[N, B, K]``; same ranges.
             ``gcl bench parts --lidar-variants`` times both layouts at several chunk sizes.
+        lidar_skip_parked: with ``lidar_chunk > 0``, the slot loop stops after the batch's fullest
+            task (a loop with a data-dependent trip count); off, it runs over every slot (a fixed
+            trip count, parked slots never hit). Same ranges.
+        lidar_disjoint: the ray caster counts only the near root of each beam-circle term and
+            handles a laser inside a cylinder apart, which is exact because BARN's cylinders never
+            overlap (same ranges, fewer operations per term).
     """
 
     control_dt: float = 0.15
@@ -83,6 +89,8 @@ class SimConfig:
     mjx_kinematics: bool = False
     lidar_chunk: int = 32
     lidar_obstacles_first: bool = False
+    lidar_skip_parked: bool = True
+    lidar_disjoint: bool = False
 
     def __post_init__(self):
         checks = {

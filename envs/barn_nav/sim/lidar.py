@@ -41,13 +41,14 @@ def _laser_frame(xp, origin, yaw, centres):
     return c * rx + s * ry, c * ry - s * rx
 
 
-def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range, obstacles_first=False):
+def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range, obstacles_first=False, near_only=False):
     """Nearest hit per beam -> ``[N, B]`` (<= max_range), with ``cos_a, sin_a [B]``.
 
     ``lx, ly`` are ``[N, K]``: the ``[N, B, K]`` terms are reduced over their trailing obstacle
     axis. With ``obstacles_first`` they are ``[K, N]``: the terms are ``[K, N, B]``, reduced over
     the leading axis (each output's running minimum walks the obstacles; on XLA GPU a column
-    reduction instead of a row reduction). Both give the same numbers.
+    reduction instead of a row reduction). Both give the same numbers. ``near_only`` counts
+    only entry points (the near root), i.e. ignores the circles that contain the laser.
     """
     if obstacles_first:
         lx, ly = lx[:, :, None], ly[:, :, None]
@@ -59,8 +60,8 @@ def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range, obstacles_first=Fal
     perp = lx * sa - ly * ca
     disc = radius * radius - perp * perp
     root = xp.sqrt(xp.maximum(disc, 0.0))
-    near, far = along - root, along + root
-    t = xp.where(near >= 0, near, far)
+    near = along - root
+    t = near if near_only else xp.where(near >= 0, near, along + root)
     t = xp.where((disc >= 0) & (t >= 0), t, max_range)
     return xp.minimum(t.min(axis=0 if obstacles_first else -1), max_range)
 
@@ -72,9 +73,9 @@ def ray_circle_ranges_np(origin, yaw, centres, angles, radius, max_range):
     return _first_hits(np, lx, ly, np.cos(angles), np.sin(angles), radius, max_range)
 
 
-@partial(jax.jit, static_argnames=("chunk", "obstacles_first"))
+@partial(jax.jit, static_argnames=("chunk", "obstacles_first", "disjoint"))
 def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: int = 0, num_valid=None,
-                      obstacles_first: bool = False):
+                      obstacles_first: bool = False, disjoint: bool = False):
     """Exact 2D lidar: range of each beam to the first circle it hits.
 
     Args:
@@ -93,14 +94,30 @@ def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: in
         obstacles_first: lay the beam-obstacle terms out as ``[K, N, B]`` and reduce over the
             leading axis instead of ``[N, B, K]`` over the trailing one (same ranges; which is
             faster depends on the device: ``gcl bench parts`` times both).
+        disjoint: the circles do not overlap (BARN's cylinders: centres at least ``2 * radius``
+            apart), so a laser inside one reads that one's far wall on every beam and no other
+            circle; the terms then skip the far root (same ranges, fewer operations).
 
     Returns:
         ``[N, B]`` ranges (m), dtype of ``origin``.
     """
     lx, ly = _laser_frame(jnp, origin, yaw, centres)
     cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
+    if disjoint:
+        near = _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, True, origin.dtype)
+        inside = lx * lx + ly * ly < radius * radius  # [N, K]: at most one per laser
+        first = jnp.argmax(inside, axis=1)
+        rows = jnp.arange(lx.shape[0])
+        wall = _first_hits(jnp, lx[rows, first][:, None], ly[rows, first][:, None], cos_a, sin_a, radius, max_range)
+        return jnp.where(inside.any(axis=1)[:, None], wall, near)
+    return _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, False,
+                 origin.dtype)
+
+
+def _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, near_only, dtype):
+    """The chunked or broadcast reduction of :func:`ray_circle_ranges` over laser-frame centres ``[N, K]``."""
     hits = partial(_first_hits, jnp, cos_a=cos_a, sin_a=sin_a, radius=radius, max_range=max_range,
-                   obstacles_first=obstacles_first)
+                   obstacles_first=obstacles_first, near_only=near_only)
     n, k = lx.shape
     if chunk <= 0 or chunk >= k:
         return hits(lx.T, ly.T) if obstacles_first else hits(lx, ly)
@@ -112,7 +129,7 @@ def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: in
     lx = lx.reshape(n, -1, chunk).transpose(order)
     ly = ly.reshape(n, -1, chunk).transpose(order)
 
-    init = jnp.full((n, angles.shape[0]), max_range, dtype=origin.dtype)
+    init = jnp.full((n, cos_a.shape[0]), max_range, dtype=dtype)
     if num_valid is None:
         def body(best, xy):
             return jnp.minimum(best, hits(xy[0], xy[1])), None

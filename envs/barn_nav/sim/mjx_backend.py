@@ -167,22 +167,26 @@ class MjxSim:
         data = mjx.make_data(self.model).replace(qpos=qpos)
         return mjx.kinematics(self.model, data)
 
-    def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None):
+    def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None,
+             skip_parked: bool | None = None, disjoint: bool | None = None):
         """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``.
 
-        ``chunk`` and ``obstacles_first`` override ``SimConfig.lidar_chunk`` and
-        ``SimConfig.lidar_obstacles_first`` (for benchmarks of the ray caster's variants).
+        ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override the
+        ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's variants).
         """
-        chunk = self.sim.lidar_chunk if chunk is None else chunk
-        first = self.sim.lidar_obstacles_first if obstacles_first is None else obstacles_first
+        sim = self.sim
+        chunk = sim.lidar_chunk if chunk is None else chunk
+        first = sim.lidar_obstacles_first if obstacles_first is None else obstacles_first
+        skip = sim.lidar_skip_parked if skip_parked is None else skip_parked
+        disjoint = sim.lidar_disjoint if disjoint is None else disjoint
         origin, yaw = self.laser_pose(pose)
         s = self.scene
         fixed = lidar.ray_circle_ranges(origin, yaw, s.fixed, s.beam_angles, s.radius, s.max_range,
-                                        chunk=chunk, obstacles_first=first)
+                                        chunk=chunk, obstacles_first=first, disjoint=disjoint)
         # occupied slots come first in every row: cast only up to the batch's fullest task
-        occupied = (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1).max()
+        occupied = (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1).max() if skip else None
         slots = lidar.ray_circle_ranges(origin, yaw, obstacles, s.beam_angles, s.radius, s.max_range,
-                                        chunk=chunk, num_valid=occupied, obstacles_first=first)
+                                        chunk=chunk, num_valid=occupied, obstacles_first=first, disjoint=disjoint)
         return jnp.minimum(fixed, slots)
 
     def collides(self, pose, obstacles):
@@ -258,6 +262,48 @@ class MjxSim:
             lidar=put(state.lidar, self.scan(pose, obstacles)),
             route_field=put(state.route_field, fields),
         )
+
+    def reset_rows_cached(self, state: SimState, cache: RouteCache | None, rows, grids):
+        """:meth:`reset_rows` with the route fields of known tasks from ``cache``; returns ``(state, cache)``.
+
+        Rows whose task the cache lacks get their field computed and added to the cache (a
+        ``lax.cond``: when every row is known nothing is computed). ``cache=None`` computes
+        every field and caches nothing.
+        """
+        if not self.uses_route or cache is None:
+            return self.reset_rows(state, rows, grids), cache
+        keys, slot, hit = route_cache_lookup(cache, grids)
+        miss = (rows < state.pose.shape[0]) & ~hit  # padding rows are not envs
+
+        def known():
+            return cache.fields[slot], cache
+
+        def compute():
+            fields = jnp.where(hit[:, None, None], cache.fields[slot], self.route_fields(grids))
+            return fields, route_cache_insert(cache, keys, grids, fields, miss)
+
+        fields, cache = jax.lax.cond(miss.any(), compute, known)
+        return self.reset_rows(state, rows, grids, fields), cache
+
+    def reset_masked(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
+        """Restart the envs where ``mask [N]`` on their rows of ``grids [N, 30, 30]``, all on the device.
+
+        The restarted rows are gathered into ``bucket`` padded rows when they fit (the usual
+        trickle of finished episodes), else into ``N`` (a ``lax.cond``), so the work scales with
+        the rows restarted and no host sync is needed to count them. Returns ``(state, cache,
+        outputs)`` with the outputs of :meth:`observe`.
+        """
+        n = mask.shape[0]
+
+        def restart(size):
+            rows = jnp.nonzero(mask, size=size, fill_value=n)[0].astype(jnp.int32)
+            return self.reset_rows_cached(state, cache, rows, grids[jnp.minimum(rows, n - 1)])
+
+        if bucket >= n:
+            state, cache = restart(n)
+        else:
+            state, cache = jax.lax.cond(mask.sum() <= bucket, lambda: restart(bucket), lambda: restart(n))
+        return state, cache, self.observe(state)
 
     def step(self, state: SimState, action) -> tuple[SimState, dict]:
         """One control step for every env: ``action [N, 2]`` = commanded (v, w).
@@ -364,61 +410,92 @@ def to_torch(array: jax.Array) -> torch.Tensor:
     return torch.utils.dlpack.from_dlpack(array)
 
 
-class RouteFieldCache:
-    """Route fields of tasks seen before, so a task's field is computed once (torch, on the device).
+class RouteCache(NamedTuple):
+    """Route fields of tasks seen before, so a task's field is computed once (a pytree on the device).
 
-    A task is looked up by an integer hash of its grid (a weighted sum of its cells with random
-    40-bit weights, exact in int64) and confirmed by comparing the grids, so a hit is always
-    the same task. Holds up to ``capacity`` tasks; when full it starts over (empty).
-
-    Args:
-        capacity: tasks held.
-        field_shape: ``(H, W)`` of one field.
-        device: torch device.
+    A task is looked up by two 32-bit hashes of its grid (weighted sums of its cells with random
+    weights, wrapping) and confirmed by comparing the grids, so a hit is always the same task.
+    Holds up to ``C`` tasks; when an insertion would overflow it, it starts over (empty).
+    Functions: :func:`new_route_cache`, :func:`route_cache_lookup`, :func:`route_cache_insert`.
     """
 
-    def __init__(self, capacity: int, field_shape: tuple[int, ...], device: torch.device):
-        self.capacity = int(capacity)
-        gen = torch.Generator().manual_seed(0)
-        self.weights = torch.randint(0, 2**40, (G.GRID_SIZE * G.GRID_SIZE,), generator=gen).to(device)
-        self.keys = torch.zeros(self.capacity, dtype=torch.int64, device=device)
-        self.grids = torch.zeros(self.capacity, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=device)
-        self.fields = torch.zeros(self.capacity, *field_shape, dtype=torch.float32, device=device)
-        self.count = 0
-
-    def key(self, grids: torch.Tensor) -> torch.Tensor:
-        """Hash ``[R]`` int64 of ``grids [R, 30, 30]``."""
-        return (grids.reshape(grids.shape[0], -1).long() * self.weights).sum(1)
-
-    def lookup(self, grids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(keys [R], slot [R], hit [R] bool)`` of ``grids [R, 30, 30]``."""
-        keys = self.key(grids)
-        if self.count == 0:
-            zeros = torch.zeros_like(keys)
-            return keys, zeros, zeros.bool()
-        match = keys[:, None] == self.keys[None, : self.count]
-        slot = match.int().argmax(1)
-        hit = match.any(1) & (self.grids[slot] == grids).reshape(grids.shape[0], -1).all(1)
-        return keys, slot, hit
-
-    def insert(self, keys: torch.Tensor, grids: torch.Tensor, fields: torch.Tensor) -> None:
-        """Add tasks (``keys [k]``, ``grids [k, 30, 30]``, ``fields [k, H, W]``); duplicates are kept once."""
-        unique, first = _first_occurrences(keys)
-        keys, grids, fields = unique, grids[first], fields[first]
-        k = min(int(keys.numel()), self.capacity)
-        if self.count + k > self.capacity:
-            self.count = 0
-        sl = slice(self.count, self.count + k)
-        self.keys[sl], self.grids[sl], self.fields[sl] = keys[:k], grids[:k], fields[:k]
-        self.count += k
+    weights: jax.Array  #: [900, 2] uint32 hash weights
+    keys: jax.Array  #: [C, 2] uint32 hashes of the held grids
+    grids: jax.Array  #: [C, 30, 30] bool held grids
+    fields: jax.Array  #: [C, H, W] float32 their route fields
+    count: jax.Array  #: [] int32 tasks held (the first ``count`` entries)
 
 
-def _first_occurrences(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Unique values of ``keys [k]`` and the index of each one's first occurrence."""
-    unique, inverse = torch.unique(keys, return_inverse=True)
-    first = torch.full((unique.numel(),), keys.numel(), dtype=torch.long, device=keys.device)
-    first.scatter_reduce_(0, inverse, torch.arange(keys.numel(), device=keys.device), reduce="amin")
-    return unique, first
+def new_route_cache(capacity: int, field_shape: tuple[int, ...]) -> RouteCache:
+    """An empty :class:`RouteCache` of ``capacity`` tasks with fields of ``field_shape``."""
+    weights = np.random.default_rng(0).integers(0, 2**32, (G.GRID_SIZE * G.GRID_SIZE, 2), dtype=np.uint32)
+    return RouteCache(weights=jnp.asarray(weights), keys=jnp.zeros((capacity, 2), jnp.uint32),
+                      grids=jnp.zeros((capacity, G.GRID_SIZE, G.GRID_SIZE), bool),
+                      fields=jnp.zeros((capacity, *field_shape), jnp.float32), count=jnp.zeros((), jnp.int32))
+
+
+def route_cache_keys(cache: RouteCache, grids) -> jax.Array:
+    """Hashes ``[R, 2]`` uint32 of ``grids [R, 30, 30]``."""
+    cells = grids.reshape(grids.shape[0], -1).astype(jnp.uint32)
+    return (cells[:, :, None] * cache.weights[None]).sum(1, dtype=jnp.uint32)
+
+
+def route_cache_lookup(cache: RouteCache, grids) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(keys [R, 2], slot [R], hit [R] bool)`` of ``grids [R, 30, 30]``."""
+    keys = route_cache_keys(cache, grids)
+    held = jnp.arange(cache.keys.shape[0]) < cache.count
+    match = (keys[:, None, :] == cache.keys[None]).all(-1) & held[None]
+    slot = match.argmax(1)
+    hit = match.any(1) & (cache.grids[slot] == grids).reshape(grids.shape[0], -1).all(1)
+    return keys, slot, hit
+
+
+def route_cache_insert(cache: RouteCache, keys, grids, fields, new) -> RouteCache:
+    """Add the rows where ``new [R]`` (``keys [R, 2]``, ``grids``, ``fields``); a task repeated among them once."""
+    capacity = cache.keys.shape[0]
+    same = (keys[:, None, :] == keys[None]).all(-1) & new[None, :]
+    earlier = jnp.tril(same, k=-1).any(1)  # an earlier new row has this key
+    first = new & ~earlier
+    added = first.sum(dtype=jnp.int32)
+    start = jnp.where(cache.count + added > capacity, 0, cache.count)
+    pos = jnp.where(first, start + jnp.cumsum(first, dtype=jnp.int32) - 1, capacity)  # capacity: dropped
+    return RouteCache(weights=cache.weights, keys=cache.keys.at[pos].set(keys, mode="drop"),
+                      grids=cache.grids.at[pos].set(grids, mode="drop"),
+                      fields=cache.fields.at[pos].set(fields, mode="drop"),
+                      count=jnp.minimum(start + added, capacity))
+
+
+#: the float outputs of a step after the ``lidar`` beams, side by side in one ``[N, B + 10]`` array:
+#: (key, width), width 0 for an ``[N]`` output
+FLOAT_TAIL: tuple[tuple[str, int], ...] = (("goal", 2), ("velocity", 2), ("pose", 3), ("reward", 0), ("progress", 0),
+                                          ("path_length", 0))
+#: the bool outputs of a step, the columns of one ``[N, 4]`` array
+FLAG_KEYS: tuple[str, ...] = ("terminated", "truncated", "success", "collision")
+
+
+def pack_outputs(out: dict) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Step outputs (:meth:`MjxSim.observe`) as three arrays: floats ``[N, B + 10]``, flags ``[N, 4]``, step counts ``[N]``.
+
+    Three DLPack crossings per call instead of one per output; :func:`unpack_outputs` slices
+    them back into the named outputs as views.
+    """
+    n = out["reward"].shape[0]
+    floats = jnp.concatenate([out["lidar"]] + [out[key].reshape(n, -1).astype(jnp.float32) for key, _ in FLOAT_TAIL],
+                             axis=1)
+    return floats, jnp.stack([out[key] for key in FLAG_KEYS], axis=1), out["step_count"]
+
+
+def unpack_outputs(packed: tuple[jax.Array, jax.Array, jax.Array]) -> dict[str, torch.Tensor]:
+    """The named torch outputs (zero-copy views) of :func:`pack_outputs`' arrays."""
+    floats, flags, counts = (to_torch(a) for a in packed)
+    col = floats.shape[1] - sum(width or 1 for _, width in FLOAT_TAIL)
+    out = {"lidar": floats[:, :col]}
+    for key, width in FLOAT_TAIL:
+        out[key] = floats[:, col:col + width] if width else floats[:, col]
+        col += width or 1
+    out.update({key: flags[:, i] for i, key in enumerate(FLAG_KEYS)})
+    out["step_count"] = counts
+    return out
 
 
 #: tasks whose route fields an ``MjxBackend`` keeps (about 56 KB each)
@@ -452,73 +529,62 @@ class MjxBackend:
         self.jax_device = _jax_device(self.device)
         self.mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
         self.core = MjxSim(self.sim, self.reward, self.mj_model, device=self.jax_device)
-        self._reset_rows = jax.jit(self.core.reset_rows)  # traced twice: fields computed / given
-        self._step = jax.jit(self.core.step)
-        self._observe = jax.jit(self.core.observe)
+        self._reset_rows = jax.jit(self.core.reset_rows)  # the bare row reset (benchmarks time it alone)
+        # the cache is donated (updated in place); the state is not: torch holds views of its arrays
+        self._reset_masked = jax.jit(self._packed_reset, static_argnames=("bucket",), donate_argnums=1)
+        self.bucket = _bucket(1, self.num_envs)
+        self._step = jax.jit(self._packed_step)
         self._route_fields = jax.jit(self.core.route_fields)
         self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
+        # committed to the device, like every later state and cache (so the first calls compile once)
         with jax.default_device(self.jax_device):
-            self.state = jax.jit(self.core.init_state, static_argnums=0)(self.num_envs)
-        self.grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
-        self.route_cache = (RouteFieldCache(ROUTE_CACHE_TASKS, route.RASTER_SHAPE, self.device)
+            self.state = jax.device_put(jax.jit(self.core.init_state, static_argnums=0)(self.num_envs), self.jax_device)
+        #: route fields of the tasks seen so far (``None``: compute every field at every reset)
+        self.route_cache = (jax.device_put(new_route_cache(ROUTE_CACHE_TASKS, route.RASTER_SHAPE), self.jax_device)
                             if self.core.uses_route else None)
+        self.grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
 
-    def _outputs(self, out: dict) -> dict[str, torch.Tensor]:
-        return {k: to_torch(v) for k, v in out.items()}
+    def _packed_step(self, state: SimState, action):
+        state, out = self.core.step(state, action)
+        return state, pack_outputs(out)
 
-    def reset(self, mask: torch.Tensor, grids: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored)."""
-        check_reset_args(mask, grids, self.num_envs, self.core.num_slots, self.name)
-        mask, grids = mask.to(self.device), grids.to(self.device)
-        index = torch.nonzero(mask).squeeze(1)
-        if index.numel():
-            size = _bucket(index.numel(), self.num_envs)
-            rows = torch.full((size,), self.num_envs, dtype=torch.int32, device=self.device)
-            rows[: index.numel()] = index.to(torch.int32)
-            row_grids = grids[index[torch.arange(size, device=self.device).clamp(max=index.numel() - 1)]]
-            self._reset_on(rows, row_grids.contiguous())
-            self.grids = torch.where(mask[:, None, None], grids, self.grids)
-        return self._outputs(self._observe(self.state))
+    def _packed_reset(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
+        state, cache, out = self.core.reset_masked(state, cache, mask, grids, bucket)
+        return state, cache, pack_outputs(out)
 
-    def _reset_on(self, rows: torch.Tensor, row_grids: torch.Tensor) -> None:
-        """Reset ``rows [R]`` on ``row_grids``, taking route fields from the cache when it has them all."""
-        cache = self.route_cache
-        if cache is None:
-            self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids))
-            return
-        keys, slot, hit = cache.lookup(row_grids)
-        if bool(hit.all()):
-            fields = cache.fields[slot].contiguous()
-            self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids), to_jax(fields))
-            return
-        self.state = self._reset_rows(self.state, to_jax(rows), to_jax(row_grids))
-        miss = ~hit & (rows < self.num_envs)  # padding rows are not envs
-        fields = to_torch(self.state.route_field)[rows[miss].long()]
-        cache.insert(keys[miss], row_grids[miss], fields)
+    def reset(self, mask: torch.Tensor, grids: torch.Tensor, check_tasks: bool = True) -> dict[str, torch.Tensor]:
+        """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored).
+
+        ``check_tasks=False`` skips checking that the selected tasks fit the scene (for callers
+        that checked them, e.g. an env whose task pool was checked once).
+        """
+        check_reset_args(mask, grids, self.num_envs, self.core.num_slots, self.name, check_tasks)
+        mask, grids = mask.to(self.device), grids.to(self.device).contiguous()
+        self.state, self.route_cache, out = self._reset_masked(self.state, self.route_cache, to_jax(mask), to_jax(grids),
+                                                               bucket=self.bucket)
+        self.grids = torch.where(mask[:, None, None], grids, self.grids)
+        return unpack_outputs(out)
 
     def warmup(self) -> None:
-        """Compile the step and both reset shapes now (pure calls; the state is left unchanged)."""
+        """Compile the step and the reset now (the state and the cache's content are left unchanged)."""
         n = self.num_envs
-        for size in sorted({_bucket(1, n), n}):
-            rows = jnp.full((size,), n, jnp.int32)
-            grids = jnp.broadcast_to(to_jax(self.grids[:1].contiguous()), (size, *self.grids.shape[1:]))
-            jax.block_until_ready(self._reset_rows(self.state, rows, grids))
-            if self.route_cache is not None:
-                fields = jnp.zeros((size, *route.RASTER_SHAPE), jnp.float32)
-                jax.block_until_ready(self._reset_rows(self.state, rows, grids, fields))
-        jax.block_until_ready(self._step(self.state, jnp.zeros((n, 2), jnp.float32)))
+        nobody = to_jax(torch.zeros(n, dtype=torch.bool, device=self.device))  # resets no env: same cache content
+        _, self.route_cache, out = self._reset_masked(self.state, self.route_cache, nobody,
+                                                      to_jax(self.grids.contiguous()), bucket=self.bucket)
+        jax.block_until_ready(out)
+        jax.block_until_ready(self._step(self.state, to_jax(torch.zeros(n, 2, device=self.device))))
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
         check_action(action, self.num_envs, self.name)
         self.state, out = self._step(self.state, to_jax(action.to(self.device, torch.float32)))
-        return self._outputs(out)
+        return unpack_outputs(out)
 
     def rollout(self, actions: torch.Tensor, auto_reset: bool = False) -> dict[str, torch.Tensor]:
         """``T`` steps in one compiled scan, ``actions [T, N, 2]`` -> outputs ``[T, N, ...]``."""
         self.state, out = self._rollout(self.state, to_jax(actions.to(self.device, torch.float32)),
                                         auto_reset=auto_reset)
-        return self._outputs(out)
+        return {key: to_torch(value) for key, value in out.items()}
 
     def get_state(self) -> dict[str, torch.Tensor]:
         """Everything needed to continue bit-identically (copies, safe to keep).

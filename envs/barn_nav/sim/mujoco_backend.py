@@ -173,9 +173,13 @@ class MujocoBackend:
             path_length=f32(self.path_length), step_count=torch.as_tensor(self.step_count.copy()),
         )
 
-    def reset(self, mask: torch.Tensor, grids: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored)."""
-        check_reset_args(mask, grids, self.num_envs, self.num_slots, self.name)
+    def reset(self, mask: torch.Tensor, grids: torch.Tensor, check_tasks: bool = True) -> dict[str, torch.Tensor]:
+        """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored).
+
+        ``check_tasks=False`` skips checking that the selected tasks fit the scene (for callers
+        that checked them, e.g. an env whose task pool was checked once).
+        """
+        check_reset_args(mask, grids, self.num_envs, self.num_slots, self.name, check_tasks)
         envs = np.flatnonzero(mask.numpy())
         if len(envs):
             self.obstacles[envs] = mjcf.slot_positions(grids[envs].numpy(), self.num_slots)
