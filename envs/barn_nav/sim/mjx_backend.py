@@ -452,10 +452,12 @@ def route_cache_lookup(cache: RouteCache, grids) -> tuple[jax.Array, jax.Array, 
 
 def route_cache_insert(cache: RouteCache, keys, grids, fields, new) -> RouteCache:
     """Add the rows where ``new [R]`` (``keys [R, 2]``, ``grids``, ``fields``); a task repeated among them once."""
-    capacity = cache.keys.shape[0]
-    same = (keys[:, None, :] == keys[None]).all(-1) & new[None, :]
-    earlier = jnp.tril(same, k=-1).any(1)  # an earlier new row has this key
-    first = new & ~earlier
+    capacity, r = cache.keys.shape[0], keys.shape[0]
+    # the first of the new rows with each key: sort the new rows by (key, row), compare neighbours
+    order = jnp.lexsort((jnp.arange(r), keys[:, 1], keys[:, 0], ~new))
+    sorted_keys, sorted_new = keys[order], new[order]
+    repeat = jnp.concatenate([jnp.zeros(1, bool), (sorted_keys[1:] == sorted_keys[:-1]).all(-1) & sorted_new[:-1]])
+    first = jnp.zeros(r, bool).at[order].set(sorted_new & ~repeat)
     added = first.sum(dtype=jnp.int32)
     start = jnp.where(cache.count + added > capacity, 0, cache.count)
     pos = jnp.where(first, start + jnp.cumsum(first, dtype=jnp.int32) - 1, capacity)  # capacity: dropped
