@@ -161,3 +161,28 @@ def test_route_cache_starts_over_when_full():
     forged = cache._replace(keys=cache.keys.at[0].set(route_cache_keys(cache, grids[1:2])[0]),
                             grids=cache.grids.at[0].set(grids[0]))
     assert route_cache_lookup(forged, grids[1:2])[2].tolist() == [False]
+
+
+def test_mjx_reset_picks_rows_on_the_device_in_both_bucket_sizes():
+    """Above 64 envs a reset of few envs uses the small bucket and a mass reset the whole batch;
+    both give the state of a backend that computes every field."""
+    from barn_nav.sim.mjx_backend import MjxBackend
+
+    n = 80
+    pool = torch.from_numpy(default_taskset().grids[:5])
+    cached = MjxBackend(n, sim=SimConfig(lidar_chunk=0), device="cpu")
+    reference = MjxBackend(n, sim=SimConfig(lidar_chunk=0), device="cpu")
+    reference.route_cache = None
+    assert cached.bucket == 64
+    action = torch.tensor([[1.0, 0.3]]).repeat(n, 1)
+    resets = [(torch.ones(n, dtype=torch.bool), pool[torch.arange(n) % 5]),  # 80 > 64: the whole batch
+              (torch.arange(n) % 20 == 3, pool[(torch.arange(n) + 1) % 5]),  # 4 envs: the small bucket
+              (torch.arange(n) >= 10, pool[torch.arange(n) % 3])]  # 70 envs: the whole batch again
+    for mask, grids in resets:
+        outs = [backend.reset(mask, grids) for backend in (cached, reference)]
+        for key in outs[1]:
+            torch.testing.assert_close(outs[0][key], outs[1][key], msg=key)
+        for a, b in zip(cached.state, reference.state):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        torch.testing.assert_close(cached.step(action)["reward"], reference.step(action)["reward"])
+    assert int(cached.route_cache.count) == 5

@@ -514,6 +514,11 @@ class MjxBackend:
             JAX runs on the matching device.
         seed: kept for the shared backend signature; the simulation is deterministic.
 
+    A :meth:`reset` is one jitted call (:meth:`MjxSim.reset_masked`): it picks the envs to restart
+    on the device and takes route fields from :attr:`route_cache`, computing only those of new
+    tasks, with no host sync. A :meth:`step` is one jitted call too; the outputs of both cross to
+    torch as three packed arrays (:func:`pack_outputs`).
+
     All outputs are dicts of torch tensors on ``device`` (zero-copy views of JAX buffers):
     ``lidar [N, B]``, ``goal [N, 2]``, ``velocity [N, 2]``, ``pose [N, 3]`` float32,
     ``reward [N]``, ``progress [N]``, ``path_length [N]`` float32, ``terminated``,
