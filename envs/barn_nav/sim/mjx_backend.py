@@ -290,7 +290,7 @@ class MjxSim:
 
         The restarted rows are gathered into ``bucket`` padded rows when they fit (the usual
         trickle of finished episodes), else into ``N`` (a ``lax.cond``), so the work scales with
-        the rows restarted and no host sync is needed to count them. Returns ``(state, cache,
+        the rows restarted and the caller need not count them. Returns ``(state, cache,
         outputs)`` with the outputs of :meth:`observe`.
         """
         n = mask.shape[0]
@@ -516,7 +516,8 @@ class MjxBackend:
 
     A :meth:`reset` is one jitted call (:meth:`MjxSim.reset_masked`): it picks the envs to restart
     on the device and takes route fields from :attr:`route_cache`, computing only those of new
-    tasks, with no host sync. A :meth:`step` is one jitted call too; the outputs of both cross to
+    tasks, without waiting on the torch side (XLA may read each ``lax.cond``
+    predicate on the host). A :meth:`step` is one jitted call too; the outputs of both cross to
     torch as three packed arrays (:func:`pack_outputs`).
 
     All outputs are dicts of torch tensors on ``device`` (zero-copy views of JAX buffers):
