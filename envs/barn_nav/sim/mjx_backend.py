@@ -390,14 +390,14 @@ def _jax_device(device: torch.device):
     return devices[device.index or 0]
 
 
-def _bucket(count: int, num_envs: int) -> int:
-    """Padded row count for resetting ``count`` envs: one small size or the whole batch.
+def reset_bucket(num_envs: int) -> int:
+    """Padded row count of a reset of few envs: 1/16 of the batch, at least 64 (at most the batch).
 
-    Two shapes only, so the reset compiles twice at most (the small one covers the usual
-    trickle of finished episodes; the full one the first reset and mass resets).
+    :meth:`MjxSim.reset_masked` restarts up to this many envs in one padded block of rows and
+    more as the whole batch, so the reset has two shapes (the small one covers the usual
+    trickle of finished episodes; the whole batch the first reset and mass resets).
     """
-    small = min(num_envs, max(64, num_envs // 16))
-    return small if count <= small else num_envs
+    return min(num_envs, max(64, num_envs // 16))
 
 
 def to_jax(tensor: torch.Tensor) -> jax.Array:
@@ -540,7 +540,7 @@ class MjxBackend:
         self._reset_rows = jax.jit(self.core.reset_rows)  # the bare row reset (benchmarks time it alone)
         # the cache is donated (updated in place); the state is not: torch holds views of its arrays
         self._reset_masked = jax.jit(self._packed_reset, static_argnames=("bucket",), donate_argnums=1)
-        self.bucket = _bucket(1, self.num_envs)
+        self.bucket = reset_bucket(self.num_envs)
         self._step = jax.jit(self._packed_step)
         self._route_fields = jax.jit(self.core.route_fields)
         self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
