@@ -8,14 +8,19 @@ finished envs).
 :func:`bench_reference` times the straightforward way to build the same task in
 MJX: the robot box and the task's cylinders as MJX-native CAPSULE geoms (MJX
 collides and ray-casts capsules, not cylinders), the lidar as 720 MuJoCo
-rangefinder sensors, contacts from MJX's collision driver, one ``mjx.step`` per
-control step (timestep = control_dt, so the reference even checks collisions
-three times less often than the env). Every reference world drives the same
-task. Its per-control-step function (set the body velocity from the action,
-``mjx.step``, read the rangefinders and contacts, reward, done, auto-reset) is
-one ``jax.jit(jax.vmap(...))`` called from a Python loop with random actions
-drawn on the device by ``jax.random``: a jitted loop without the TorchRL
-layer, so the measured ratio is, if anything, in the reference's favour.
+rangefinder sensors, contacts from MJX's collision driver. A control step is
+``substeps`` calls of ``mjx.step`` (timestep ``control_dt / substeps``; by default
+the env's ``SimConfig.substeps``, so both check collisions equally often), the
+rangefinders evaluated on the last one only (the others run a copy of the model with
+sensors disabled). Every reference world drives the same task. Its per-control-step
+function (set the body velocity from the action, ``mjx.step`` x substeps, read the
+rangefinders and contacts, reward, done, auto-reset) is one
+``jax.jit(jax.vmap(...))`` called from a Python loop with random actions drawn on
+the device by ``jax.random``: a jitted loop without the TorchRL layer, so the
+measured ratio is, if anything, in the reference's favour. Its inputs are committed
+to the device before the first call, so that call is the only compile (uncommitted
+first inputs made the second call compile again, inside the timed loop, until the
+eighth session).
 
 Each benchmark runs in a fresh spawned process (``isolate=True``) so compile
 times and peak-memory figures of one do not leak into the other.
@@ -27,9 +32,11 @@ in a throw-away run directory, optionally under ``cProfile``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import multiprocessing
+import sys
 import time
 from functools import partial
 
@@ -45,7 +52,7 @@ class BenchResult:
         backend: ``mjx`` or ``mujoco``.
         device: the device it ran on (``cuda:0``, ``cpu`` ...).
         num_envs: worlds stepped together.
-        steps: timed control steps (after the first, compiling call).
+        steps: timed control steps (after the first, compiling call and ``warmup_steps``).
         setup_s: building the env/model (s).
         compile_s: the first reset + step, which traces and compiles (s).
         run_s: the timed steps (s).
@@ -54,6 +61,8 @@ class BenchResult:
         peak_jax_mb: JAX device ``peak_bytes_in_use`` (MiB), ``None`` where JAX does not report it.
         batch: worlds per jitted call of the reference when it steps its worlds in sub-batches
             (``None``: all in one call, and for the env).
+        warmup_steps: untimed control steps between the compiling call and the timed ones.
+        substeps: ``mjx.step`` calls per control step of the reference (``None`` for the env).
     """
 
     name: str
@@ -68,6 +77,8 @@ class BenchResult:
     peak_torch_mb: float | None
     peak_jax_mb: float | None
     batch: int | None = None
+    warmup_steps: int = 0
+    substeps: int | None = None
 
 
 def _jax_peak_mb() -> float | None:
@@ -104,7 +115,7 @@ def _torch_peak_mb(device) -> float | None:
 
 
 def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, device=None, seed: int = 0,
-              tasks=None, sim: dict | None = None) -> BenchResult:
+              tasks=None, sim: dict | None = None, warmup_steps: int = 5) -> BenchResult:
     """Time ``BarnNavEnv.step_and_maybe_reset`` with random on-device actions.
 
     Args:
@@ -115,6 +126,7 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
         seed: env and action seed.
         tasks: the env's task pool (``None``: default train split).
         sim: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults.
+        warmup_steps: untimed steps after the compiling one.
     """
     import torch
 
@@ -139,14 +151,19 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
     _sync(dev)
     compile_s = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        td.set("action", env.action_spec.rand())
-        _, td = env.step_and_maybe_reset(td)
-    _sync(dev)
-    run_s = time.perf_counter() - t0
+    def run(n):
+        nonlocal td
+        t0 = time.perf_counter()
+        for _ in range(n):
+            td.set("action", env.action_spec.rand())
+            _, td = env.step_and_maybe_reset(td)
+        _sync(dev)
+        return time.perf_counter() - t0
+
+    run(warmup_steps)
+    run_s = run(steps)
     return BenchResult("env", backend, str(dev), num_envs, steps, setup_s, compile_s, run_s,
-                       num_envs * steps / run_s, _torch_peak_mb(dev), _jax_peak_mb())
+                       num_envs * steps / run_s, _torch_peak_mb(dev), _jax_peak_mb(), warmup_steps=warmup_steps)
 
 
 @dataclasses.dataclass
@@ -282,14 +299,14 @@ def format_parts(parts: list[PartTiming]) -> str:
 
 
 # ----------------------------------------------------------- naive MJX reference
-def reference_mjcf(grid: np.ndarray, sim=None) -> str:
+def reference_mjcf(grid: np.ndarray, sim=None, substeps: int = 1) -> str:
     """MJCF of one task with capsule obstacles and one rangefinder per lidar beam.
 
     The robot is a box (the footprint, 0.30 m tall) on slide x / slide y / hinge yaw
     joints; each cylinder of the scene becomes a vertical capsule of the same radius
     and 1 m height (MJX's ray caster needs at least one material, hence
     ``obstacle``); beams are rangefinder sites at the laser mount, their z axes along
-    the beam directions of ``sim``.
+    the beam directions of ``sim``. The timestep is ``sim.control_dt / substeps``.
     """
     from barn_nav import geometry as geo
     from barn_nav.sim.config import SimConfig
@@ -308,7 +325,7 @@ def reference_mjcf(grid: np.ndarray, sim=None) -> str:
         sensors.append(f'    <rangefinder site="beam{i}" cutoff="{sim.max_range}"/>')
     sx, sy = geo.START_XY
     return f"""<mujoco model="barn_reference">
-  <option timestep="{sim.control_dt}" gravity="0 0 0" integrator="Euler"/>
+  <option timestep="{sim.control_dt / substeps}" gravity="0 0 0" integrator="Euler"/>
   <asset>
     <material name="obstacle" rgba="0.3 0.3 0.3 1"/>
   </asset>
@@ -329,15 +346,24 @@ def reference_mjcf(grid: np.ndarray, sim=None) -> str:
 """
 
 
-def _reference_step_fn(model, sim, reward):
-    """The jitted, vmapped per-control-step function of the reference and its reset state."""
+def _reference_step_fn(model, sim, reward, substeps: int = 1):
+    """The jitted, vmapped per-control-step function of the reference and its reset state.
+
+    One control step is ``substeps`` calls of ``mjx.step`` on ``model`` (whose timestep is
+    ``control_dt / substeps``), all but the last with sensors disabled; the step collides if
+    any of them has a penetrating contact.
+    """
     import jax
     import jax.numpy as jnp
+    import mujoco
     from mujoco import mjx
 
     from barn_nav import geometry as geo
 
     mx = mjx.put_model(model)
+    quiet = model.__copy__()
+    quiet.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+    mx_quiet = mjx.put_model(quiet)
     goal = jnp.array(geo.GOAL_XY)
     start_dist = float(np.hypot(geo.GOAL_XY[0] - geo.START_XY[0], geo.GOAL_XY[1] - geo.START_XY[1]))
     d0 = mjx.make_data(mx)
@@ -350,11 +376,14 @@ def _reference_step_fn(model, sim, reward):
         start = jnp.array(geo.START_XY)
         prev = jnp.linalg.norm(goal - start - d.qpos[:2])
         v, w = action[0], action[1]
-        yaw = d.qpos[2]
-        d = mjx.step(mx, d.replace(qvel=jnp.stack([v * jnp.cos(yaw), v * jnp.sin(yaw), w])))
+        collided = jnp.zeros((), bool)
+        for i in range(substeps):  # the velocity command is held over the control step
+            yaw = d.qpos[2]
+            d = mjx.step(mx if i == substeps - 1 else mx_quiet,
+                         d.replace(qvel=jnp.stack([v * jnp.cos(yaw), v * jnp.sin(yaw), w])))
+            collided = collided | jnp.any(d._impl.contact.dist < 0)
         dist = jnp.linalg.norm(goal - start - d.qpos[:2])
         lidar = jnp.where(d.sensordata < 0, sim.max_range, d.sensordata)
-        collided = jnp.any(d._impl.contact.dist < 0)
         success = dist < geo.GOAL_RADIUS
         t = t + 1
         done = collided | success | (t >= sim.max_steps)
@@ -374,7 +403,7 @@ def _reference_step_fn(model, sim, reward):
 
 
 def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, tasks=None,
-                    batch: int | None = None) -> BenchResult:
+                    batch: int | None = None, warmup_steps: int = 2, substeps: int | None = None) -> BenchResult:
     """Time the naive MJX reference (see the module docstring) on the pool's first task.
 
     Args:
@@ -387,6 +416,9 @@ def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, task
             memory stays that of ``batch`` worlds (the reference needs about 5.6 MiB per world);
             the sub-batch calls are dispatched without waiting, so a saturated GPU does the same
             work per world as one large call.
+        warmup_steps: untimed control steps after the compiling one.
+        substeps: ``mjx.step`` calls per control step (``None``: ``SimConfig.substeps``, the env's
+            collision-check rate; 1 checks three times less often than the env).
     """
     import barn_nav.sim  # noqa: F401  (the same XLA settings as the env, before jax loads)
     import jax
@@ -398,14 +430,19 @@ def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, task
     if batch is not None and batch < 1:
         raise ValueError(f"reference batch must be at least 1, got {batch}")
     sim, reward = SimConfig(), RewardConfig()
+    substeps = sim.substeps if substeps is None else int(substeps)
+    if substeps < 1:
+        raise ValueError(f"reference substeps must be at least 1, got {substeps}")
     t0 = time.perf_counter()
     grid = task_tensor(tasks)[0].numpy()
-    model = mujoco.MjModel.from_xml_string(reference_mjcf(grid, sim))
-    step, d0, rand_actions = _reference_step_fn(model, sim, reward)
+    model = mujoco.MjModel.from_xml_string(reference_mjcf(grid, sim, substeps))
+    step, d0, rand_actions = _reference_step_fn(model, sim, reward, substeps)
     sizes = [min(batch or num_envs, num_envs - start) for start in range(0, num_envs, batch or num_envs)]
-    parts = [(jax.tree_util.tree_map(lambda x, n=n: jax.numpy.broadcast_to(x, (n, *x.shape)), d0),
-              jax.numpy.zeros(n, dtype=jax.numpy.int32)) for n in sizes]
-    key = jax.random.PRNGKey(seed)
+    # committed to the device like every later state, so the first call is the only compile
+    device = jax.local_devices()[0]
+    parts = jax.device_put([(jax.tree_util.tree_map(lambda x, n=n: jax.numpy.broadcast_to(x, (n, *x.shape)), d0),
+                             jax.numpy.zeros(n, dtype=jax.numpy.int32)) for n in sizes], device)
+    key = jax.device_put(jax.random.PRNGKey(seed), device)
     setup_s = time.perf_counter() - t0
 
     def control_step(parts, key):
@@ -421,18 +458,30 @@ def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, task
     jax.block_until_ready((parts, obs))
     compile_s = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        parts, obs, key = control_step(parts, key)
-    jax.block_until_ready((parts, obs))
-    run_s = time.perf_counter() - t0
-    device = str(jax.local_devices()[0])
-    return BenchResult("reference", "mjx", device, num_envs, steps, setup_s, compile_s, run_s,
-                       num_envs * steps / run_s, None, _jax_peak_mb(), sizes[0] if len(sizes) > 1 else None)
+    def run(n):
+        nonlocal parts, obs, key
+        t0 = time.perf_counter()
+        for _ in range(n):
+            parts, obs, key = control_step(parts, key)
+        jax.block_until_ready((parts, obs))
+        return time.perf_counter() - t0
+
+    run(warmup_steps)
+    run_s = run(steps)
+    return BenchResult("reference", "mjx", str(device), num_envs, steps, setup_s, compile_s, run_s,
+                       num_envs * steps / run_s, None, _jax_peak_mb(), sizes[0] if len(sizes) > 1 else None,
+                       warmup_steps, substeps)
 
 
 # ---------------------------------------------------------------- running both
 def _call(name: str, kwargs: dict):
+    # the child's prints (mujoco.mjx prints a line when its optional warp backend is missing) go to
+    # stderr, so the parent's stdout (``--json``) stays clean
+    with contextlib.redirect_stdout(sys.stderr):
+        return _call_here(name, kwargs)
+
+
+def _call_here(name: str, kwargs: dict):
     if name == "parts":
         return [dataclasses.asdict(p) for p in bench_env_parts(**kwargs)]
     fn = {"env": bench_env, "reference": bench_reference}[name]
@@ -469,7 +518,11 @@ def format_table(results: list[BenchResult]) -> str:
     for r in results:
         rate = f"{r.steps_per_s:,.0f}" if r.steps_per_s >= 100 else f"{r.steps_per_s:.2f}"
         ratio = f"{env_rate[r.num_envs] / r.steps_per_s:.2f}x" if r.num_envs in env_rate else "-"
-        name = r.name if r.batch is None else f"{r.name} ({math.ceil(r.num_envs / r.batch)} x {r.batch})"
+        name = r.name
+        if r.substeps is not None:
+            name += f", {r.substeps} substep{'s' if r.substeps > 1 else ''}"
+        if r.batch is not None:
+            name += f" ({math.ceil(r.num_envs / r.batch)} x {r.batch})"
         rows.append([name, r.backend, r.device, str(r.num_envs), str(r.steps), rate, f"{r.compile_s:.2f}",
                      f"{r.setup_s:.2f}", mb(r.peak_torch_mb), mb(r.peak_jax_mb), ratio])
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]

@@ -259,6 +259,24 @@ def test_jax_lidar_variants_equal_numpy_twin():
             np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
 
 
+def test_lidar_chunk_default_is_chosen_per_platform():
+    from barn_nav.sim.config import LIDAR_CHUNK_BY_PLATFORM
+
+    assert SimConfig().lidar_chunk_on("cpu") == LIDAR_CHUNK_BY_PLATFORM["cpu"] == 32
+    assert SimConfig().lidar_chunk_on("gpu") == SimConfig().lidar_chunk_on("cuda") == 0
+    assert SimConfig(lidar_chunk=8).lidar_chunk_on("gpu") == 8
+    assert MjxSim(SimConfig(), RewardConfig(), _slot_model(), device=jax.devices("cpu")[0]).lidar_chunk == 32
+    for bad in (-1, 2.5):
+        with pytest.raises(TaskError, match="invalid lidar_chunk"):
+            SimConfig(lidar_chunk=bad)
+
+
+def _slot_model():
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(compile_slot_scene(sim=SimConfig()))
+
+
 def test_bad_input(backends):
     mask = torch.ones(N, dtype=torch.bool)
     good = hand_made_tasks()

@@ -15,15 +15,37 @@ def test_bench_env_reports_positive_throughput(capsys):
     assert result["steps"] == 3 and result["steps_per_s"] > 0 and result["run_s"] > 0
 
 
-def test_bench_env_times_each_size_and_the_reference_beside_it(capsys):
+def test_bench_env_times_each_size_and_the_reference_beside_it(capfd):
     assert main(["bench", "env", "--backend", "mjx", "--device", "cpu", "--num-envs", "3", "4", "--steps", "2",
-                 "--reference-steps", "1", "--reference-max-envs", "3", "--reference-batch", "2", "--json"]) == 0
-    rows = [(r["name"], r["num_envs"], r["batch"]) for r in json.loads(capsys.readouterr().out)]
+                 "--warmup-steps", "1", "--reference-steps", "1", "--reference-warmup-steps", "0",
+                 "--reference-substeps", "1", "--reference-max-envs", "3", "--reference-batch", "2", "--json"]) == 0
+    # capfd: what the spawned benchmark processes print (mujoco.mjx does on import) must not reach the JSON
+    rows = [(r["name"], r["num_envs"], r["batch"], r["substeps"], r["warmup_steps"])
+            for r in json.loads(capfd.readouterr().out)]
     # no reference above --reference-max-envs; its 3 worlds are stepped as sub-batches of 2 and 1
-    assert rows == [("env", 3, None), ("reference", 3, 2), ("env", 4, None)]
+    assert rows == [("env", 3, None, None, 1), ("reference", 3, 2, 1, 0), ("env", 4, None, None, 1)]
     assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--no-reference"]) == 0
-    table = capsys.readouterr().out.splitlines()
+    table = capfd.readouterr().out.splitlines()
     assert table[0].endswith("env / this") and table[2].endswith("1.00x")
+    assert main(["bench", "env", "--num-envs", "2", "--steps", "2", "--reference-substeps", "0"]) == 2
+    assert "--reference-substeps" in capfd.readouterr().err
+
+
+def test_bench_reference_compiles_its_step_once_and_checks_collisions_at_the_env_rate(caplog):
+    import jax
+
+    from barn_nav.sim.config import SimConfig
+    from gcl.bench import bench_reference
+
+    jax.config.update("jax_log_compiles", True)
+    try:
+        with caplog.at_level("WARNING"):
+            result = bench_reference(num_envs=2, steps=2, warmup_steps=0)
+    finally:
+        jax.config.update("jax_log_compiles", False)
+    # the first call compiles; the timed ones reuse it (uncommitted first inputs used to compile again)
+    assert sum("Compiling jit(step)" in r.getMessage() for r in caplog.records) == 1
+    assert result.substeps == SimConfig().substeps and result.steps_per_s > 0
 
 
 def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):

@@ -40,6 +40,9 @@ def _add_env_arguments(parser: argparse.ArgumentParser, sizes: bool = False) -> 
                         help="a SimConfig setting of the env (repeatable), e.g. --sim lidar_chunk=0")
 
 
+#: untimed steps of ``gcl bench env`` (the env's and the reference's) after the compiling one
+WARMUP_STEPS, REFERENCE_WARMUP_STEPS = 5, 2
+
 #: worlds per jitted call of the naive reference: 4096 x 5.6 MiB fits an 80 GB H100 beside the env
 REFERENCE_BATCH = 4096
 
@@ -50,10 +53,17 @@ def _parser() -> argparse.ArgumentParser:
     env = sub.add_parser("env", help="env-steps/s of BarnNavEnv (and of the naive MJX reference)")
     _add_env_arguments(env, sizes=True)
     env.add_argument("--steps", type=int, default=1000, help="timed control steps (after the compiling first one)")
+    env.add_argument("--warmup-steps", type=int, default=WARMUP_STEPS,
+                     help=f"untimed steps after the compiling one (default {WARMUP_STEPS})")
     env.add_argument("--reference", action=argparse.BooleanOptionalAction, default=True,
                      help="also time the naive MJX reference (capsules, MJX contacts and rangefinders)")
     env.add_argument("--reference-steps", type=int, default=None,
                      help="timed steps of the naive reference (default: min(--steps, 50); it is slow)")
+    env.add_argument("--reference-warmup-steps", type=int, default=REFERENCE_WARMUP_STEPS,
+                     help=f"untimed steps of the reference after its compiling one (default {REFERENCE_WARMUP_STEPS})")
+    env.add_argument("--reference-substeps", type=int, nargs="+", default=[None], metavar="S",
+                     help="mjx.step calls per control step of the reference, one reference row each "
+                          "(default: the env's SimConfig.substeps, the same collision-check rate)")
     env.add_argument("--reference-max-envs", type=int, default=None,
                      help="time the reference only up to this many envs")
     env.add_argument("--reference-batch", type=int, default=REFERENCE_BATCH,
@@ -116,18 +126,24 @@ def _bench_env(args) -> int:
         raise UserError(f"--reference-batch must be 0 (all in one call) or positive, got {args.reference_batch}")
     if min(args.num_envs) < 1 or args.steps < 1:
         raise UserError(f"--num-envs and --steps must be at least 1 (got {args.num_envs}, {args.steps})")
+    if any(s is not None and s < 1 for s in args.reference_substeps):
+        raise UserError(f"--reference-substeps must be at least 1, got {args.reference_substeps}")
+    if min(args.warmup_steps, args.reference_warmup_steps) < 0:
+        raise UserError("--warmup-steps and --reference-warmup-steps must be at least 0")
     tasks, sim = _load_tasks(args.tasks), _sim_settings(args.sim)
     results, failures = [], []
     for num_envs in args.num_envs:
         common = dict(num_envs=num_envs, seed=args.seed, tasks=tasks)
         results.append(run_isolated("env", backend=args.backend, device=args.device, steps=args.steps, sim=sim,
-                                    **common))
+                                    warmup_steps=args.warmup_steps, **common))
         if args.reference and (args.reference_max_envs is None or num_envs <= args.reference_max_envs):
-            try:
-                results.append(run_isolated("reference", steps=args.reference_steps or min(args.steps, 50),
-                                            batch=args.reference_batch or None, **common))
-            except Exception as exc:  # e.g. out of GPU memory: report it, keep the other rows
-                failures.append({"name": "reference", "num_envs": num_envs, "error": _first_line(exc)})
+            for substeps in args.reference_substeps:
+                try:
+                    results.append(run_isolated("reference", steps=args.reference_steps or min(args.steps, 50),
+                                                batch=args.reference_batch or None, substeps=substeps,
+                                                warmup_steps=args.reference_warmup_steps, **common))
+                except Exception as exc:  # e.g. out of GPU memory: report it, keep the other rows
+                    failures.append({"name": "reference", "num_envs": num_envs, "error": _first_line(exc)})
     if args.json:
         print(json.dumps([dataclasses.asdict(r) for r in results] + failures, indent=2))
     else:

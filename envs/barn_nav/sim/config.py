@@ -36,6 +36,10 @@ def _from_mapping(cls, data: Mapping[str, Any] | None, source: str):
     return cls(**values)
 
 
+#: ``SimConfig.lidar_chunk=None`` per JAX platform (measured with ``gcl bench parts --lidar-variants``)
+LIDAR_CHUNK_BY_PLATFORM = {"cpu": 32, "default": 0}
+
+
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Robot, sensor and episode settings shared by every backend.
@@ -60,8 +64,10 @@ class SimConfig:
             the closed form is the default because it skips forward kinematics of every site and
             geom of the scene each step (see ``docs/simulation.md`` for the measurement).
         lidar_chunk: obstacles per loop chunk of the JAX ray caster; the slot loop stops after the
-            batch's fullest task. 0 casts against all obstacles in one broadcast. On CPU (N = 64)
-            16-32 was 2-4x faster than the broadcast; re-measure on the GPU.
+            batch's fullest task. 0 casts against all obstacles in one broadcast. ``None`` (the
+            default) picks per platform, :data:`LIDAR_CHUNK_BY_PLATFORM`: the broadcast on a GPU
+            (H100, 16384 envs: 6.9 ms against 9.6 ms for chunks of 32), chunks of 32 on the CPU
+            (N = 64: 2-4x faster than the broadcast).
         lidar_obstacles_first: the ray caster lays its beam-obstacle terms out obstacles first
             (``[K, N, B]``, reduced over the leading axis) instead of ``[N, B, K]``; same ranges.
             ``gcl bench parts --lidar-variants`` times both layouts at several chunk sizes.
@@ -70,7 +76,8 @@ class SimConfig:
             trip count, parked slots never hit). Same ranges.
         lidar_disjoint: the ray caster counts only the near root of each beam-circle term and
             handles a laser inside a cylinder apart, which is exact because BARN's cylinders never
-            overlap (same ranges, fewer operations per term).
+            overlap (same ranges, fewer operations per term; H100, 16384 envs, broadcast:
+            6.4 ms against 6.9 ms).
     """
 
     control_dt: float = 0.15
@@ -87,10 +94,10 @@ class SimConfig:
     max_interior_obstacles: int = 340
     time_limit_s: float = 100.0
     mjx_kinematics: bool = False
-    lidar_chunk: int = 32
+    lidar_chunk: int | None = None
     lidar_obstacles_first: bool = False
     lidar_skip_parked: bool = True
-    lidar_disjoint: bool = False
+    lidar_disjoint: bool = True
 
     def __post_init__(self):
         checks = {
@@ -106,7 +113,8 @@ class SimConfig:
             "laser_offset": len(self.laser_offset) == 3,
             "max_interior_obstacles": 1 <= self.max_interior_obstacles <= 28 * 30,
             "time_limit_s": self.time_limit_s >= self.control_dt,
-            "lidar_chunk": self.lidar_chunk >= 0,
+            "lidar_chunk": self.lidar_chunk is None or (int(self.lidar_chunk) == self.lidar_chunk
+                                                          and self.lidar_chunk >= 0),
         }
         for key, ok in checks.items():
             if not ok:
@@ -121,6 +129,12 @@ class SimConfig:
     def max_steps(self) -> int:
         """Control steps before truncation: the most steps that fit in ``time_limit_s``."""
         return int(math.floor(self.time_limit_s / self.control_dt + 1e-9))
+
+    def lidar_chunk_on(self, platform: str) -> int:
+        """``lidar_chunk`` resolved for a JAX platform (``"cpu"``, ``"gpu"``, ``"cuda"``, ...)."""
+        if self.lidar_chunk is not None:
+            return int(self.lidar_chunk)
+        return LIDAR_CHUNK_BY_PLATFORM.get(platform, LIDAR_CHUNK_BY_PLATFORM["default"])
 
     def beam_angles(self) -> np.ndarray:
         """Beam directions in the laser frame, ``[num_beams]`` float64 rad, counter-clockwise."""

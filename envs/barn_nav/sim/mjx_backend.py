@@ -119,6 +119,8 @@ class MjxSim:
     def __init__(self, sim: SimConfig, reward: RewardConfig, mj_model: mujoco.MjModel, device=None):
         self.sim, self.reward = sim, reward
         self.num_slots = sim.max_interior_obstacles
+        #: obstacles per chunk of the ray caster on this device (``SimConfig.lidar_chunk`` resolved)
+        self.lidar_chunk = sim.lidar_chunk_on((device or jax.devices()[0]).platform)
         mj_model = _without_contacts(mj_model)
         self.model = mjx.put_model(mj_model, device=device)
         self.laser_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, mjcf.LASER_SITE)
@@ -175,7 +177,7 @@ class MjxSim:
         ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's variants).
         """
         sim = self.sim
-        chunk = sim.lidar_chunk if chunk is None else chunk
+        chunk = self.lidar_chunk if chunk is None else chunk
         first = sim.lidar_obstacles_first if obstacles_first is None else obstacles_first
         skip = sim.lidar_skip_parked if skip_parked is None else skip_parked
         disjoint = sim.lidar_disjoint if disjoint is None else disjoint
@@ -198,12 +200,15 @@ class MjxSim:
 
     # ------------------------------------------------------------------ episode
     def init_state(self, num_envs: int) -> SimState:
-        """Every env at the start of an empty field (all slots parked); call :meth:`reset` next."""
-        obstacles = jnp.broadcast_to(self.scene.parked, (num_envs, self.num_slots, 2))
+        """Every env at the start of an empty field (all slots parked); call :meth:`reset` next.
+
+        One env is reset and broadcast to ``num_envs`` (under ``jit`` everything here is a
+        constant, and XLA would otherwise fold the first scan of every env at compile time).
+        """
         empty = self.route_fields(jnp.zeros((1, G.GRID_SIZE, G.GRID_SIZE), bool))
-        field = jnp.broadcast_to(empty, (num_envs, *empty.shape[1:]))
-        return self.reset(_empty_state(num_envs, self.num_slots, self.sim.num_beams, field.shape[1:]),
-                          jnp.ones(num_envs, bool), obstacles, field)
+        one = self.reset(_empty_state(1, self.num_slots, self.sim.num_beams, empty.shape[1:]),
+                         jnp.ones(1, bool), self.scene.parked[None], empty)
+        return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (num_envs, *x.shape[1:])), one)
 
     def reset(self, state: SimState, mask, new_obstacles, new_field=None) -> SimState:
         """Restart the envs where ``mask [N]`` at the start pose among ``new_obstacles [N, K, 2]``.
