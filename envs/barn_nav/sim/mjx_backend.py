@@ -279,12 +279,15 @@ class MjxSim:
             return self.reset_rows(state, rows, grids), cache
         keys, slot, hit = route_cache_lookup(cache, grids)
         miss = (rows < state.pose.shape[0]) & ~hit  # padding rows are not envs
-        known = cache.fields[slot]
-        # only the fields pass through the branch (a cache there would be copied); the insert of no
-        # row writes nothing
-        fields = jax.lax.cond(miss.any(), lambda: jnp.where(hit[:, None, None], known, self.route_fields(grids)),
-                              lambda: known)
-        cache = route_cache_insert(cache, keys, grids, fields, miss)
+
+        def known():
+            return cache.fields[slot], cache
+
+        def compute():
+            fields = jnp.where(hit[:, None, None], cache.fields[slot], self.route_fields(grids))
+            return fields, route_cache_insert(cache, keys, grids, fields, miss)
+
+        fields, cache = jax.lax.cond(miss.any(), compute, known)
         return self.reset_rows(state, rows, grids, fields), cache
 
     def reset_masked(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
