@@ -43,6 +43,10 @@ from functools import partial
 import numpy as np
 
 
+#: untimed control steps after the compiling one: the env's, and the (slow) reference's
+WARMUP_STEPS, REFERENCE_WARMUP_STEPS = 5, 2
+
+
 @dataclasses.dataclass
 class BenchResult:
     """One benchmark's figures.
@@ -115,7 +119,7 @@ def _torch_peak_mb(device) -> float | None:
 
 
 def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, device=None, seed: int = 0,
-              tasks=None, sim: dict | None = None, warmup_steps: int = 5) -> BenchResult:
+              tasks=None, sim: dict | None = None, warmup_steps: int = WARMUP_STEPS) -> BenchResult:
     """Time ``BarnNavEnv.step_and_maybe_reset`` with random on-device actions.
 
     Args:
@@ -361,9 +365,11 @@ def _reference_step_fn(model, sim, reward, substeps: int = 1):
     from barn_nav import geometry as geo
 
     mx = mjx.put_model(model)
-    quiet = model.__copy__()
-    quiet.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
-    mx_quiet = mjx.put_model(quiet)
+    mx_quiet = mx
+    if substeps > 1:  # the substeps before the last skip the rangefinders
+        quiet = model.__copy__()
+        quiet.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+        mx_quiet = mjx.put_model(quiet)
     goal = jnp.array(geo.GOAL_XY)
     start_dist = float(np.hypot(geo.GOAL_XY[0] - geo.START_XY[0], geo.GOAL_XY[1] - geo.START_XY[1]))
     d0 = mjx.make_data(mx)
@@ -403,7 +409,8 @@ def _reference_step_fn(model, sim, reward, substeps: int = 1):
 
 
 def bench_reference(num_envs: int = 1024, steps: int = 1000, seed: int = 0, tasks=None,
-                    batch: int | None = None, warmup_steps: int = 2, substeps: int | None = None) -> BenchResult:
+                    batch: int | None = None, warmup_steps: int = REFERENCE_WARMUP_STEPS,
+                    substeps: int | None = None) -> BenchResult:
     """Time the naive MJX reference (see the module docstring) on the pool's first task.
 
     Args:

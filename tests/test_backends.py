@@ -214,10 +214,8 @@ def test_mjx_rollout_auto_reset(backends):
 
 def test_mjx_kinematics_laser_pose_equals_closed_form():
     """``SimConfig.mjx_kinematics`` (laser pose from mjx.kinematics) matches the closed form."""
-    import mujoco
-
     sim = SimConfig(num_beams=16, max_interior_obstacles=40)  # small model: fast to compile
-    mj_model = mujoco.MjModel.from_xml_string(compile_slot_scene(sim=sim))
+    mj_model = _slot_model(sim)
     closed, kinematic = (MjxSim(s, RewardConfig(), mj_model) for s in (sim, replace(sim, mjx_kinematics=True)))
     rng = np.random.default_rng(6)
     pose = jnp.asarray(np.stack([rng.uniform(-4, 0, 8), rng.uniform(0, 13, 8), rng.uniform(-3.1, 3.1, 8)], -1),
@@ -265,16 +263,18 @@ def test_lidar_chunk_default_is_chosen_per_platform():
     assert SimConfig().lidar_chunk_on("cpu") == LIDAR_CHUNK_BY_PLATFORM["cpu"] == 32
     assert SimConfig().lidar_chunk_on("gpu") == SimConfig().lidar_chunk_on("cuda") == 0
     assert SimConfig(lidar_chunk=8).lidar_chunk_on("gpu") == 8
-    assert MjxSim(SimConfig(), RewardConfig(), _slot_model(), device=jax.devices("cpu")[0]).lidar_chunk == 32
+    sim = SimConfig(num_beams=16, max_interior_obstacles=40)
+    assert MjxSim(sim, RewardConfig(), _slot_model(sim), device=jax.devices("cpu")[0]).lidar_chunk == 32
     for bad in (-1, 2.5):
         with pytest.raises(TaskError, match="invalid lidar_chunk"):
             SimConfig(lidar_chunk=bad)
 
 
-def _slot_model():
+def _slot_model(sim: SimConfig):
+    """The compiled slot scene of ``sim``."""
     import mujoco
 
-    return mujoco.MjModel.from_xml_string(compile_slot_scene(sim=SimConfig()))
+    return mujoco.MjModel.from_xml_string(compile_slot_scene(sim=sim))
 
 
 def test_bad_input(backends):

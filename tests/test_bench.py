@@ -31,7 +31,7 @@ def test_bench_env_times_each_size_and_the_reference_beside_it(capfd):
     assert "--reference-substeps" in capfd.readouterr().err
 
 
-def test_bench_reference_compiles_its_step_once_and_checks_collisions_at_the_env_rate(caplog):
+def test_bench_reference_compiles_its_step_once_and_defaults_to_the_env_substeps(caplog):
     import jax
 
     from barn_nav.sim.config import SimConfig

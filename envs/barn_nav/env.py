@@ -227,8 +227,8 @@ class BarnNavEnv(EnvBase):
         if given is not None:
             given = self._check_task_rows(given)
             has_task = given.flatten(1).any(1)
-            stray = has_task & ~mask  # rows given for envs not being reset, or tasks that do not fit the scene
-            misfit = has_task & misfit_slot_tasks(given, self.sim.max_interior_obstacles)
+            stray = has_task & ~mask  # tasks given for envs that are not being reset
+            misfit = has_task & misfit_slot_tasks(given, self.sim.max_interior_obstacles)  # do not fit the scene
             if (stray | misfit).any():  # one host sync for both checks
                 if stray.any():
                     env = int(stray.nonzero()[0, 0])

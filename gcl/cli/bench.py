@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import json
 
+from gcl.bench import REFERENCE_WARMUP_STEPS, WARMUP_STEPS
 from gcl.errors import UserError
 
 
@@ -39,9 +40,6 @@ def _add_env_arguments(parser: argparse.ArgumentParser, sizes: bool = False) -> 
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
                         help="a SimConfig setting of the env (repeatable), e.g. --sim lidar_chunk=0")
 
-
-#: untimed steps of ``gcl bench env`` (the env's and the reference's) after the compiling one
-WARMUP_STEPS, REFERENCE_WARMUP_STEPS = 5, 2
 
 #: worlds per jitted call of the naive reference: 4096 x 5.6 MiB fits an 80 GB H100 beside the env
 REFERENCE_BATCH = 4096
