@@ -1,9 +1,9 @@
 """Throughput benchmarks of the BARN environment and of a naive MJX reference.
 
 :func:`bench_env` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API:
-random actions drawn on the env's device from its action spec (no policy), a
-loop of ``env.step_and_maybe_reset`` (``step`` + ``step_mdp`` + auto-reset of
-finished envs).
+random actions drawn on the env's device inside its action spec (no policy, and
+no host sync: :func:`random_actions`), a loop of ``env.step_and_maybe_reset``
+(``step`` + ``step_mdp`` + auto-reset of finished envs).
 
 :func:`bench_reference` times the straightforward way to build the same task in
 MJX: the robot box and the task's cylinders as MJX-native CAPSULE geoms (MJX
@@ -118,6 +118,24 @@ def _torch_peak_mb(device) -> float | None:
     return torch.cuda.max_memory_allocated(device) / 2**20
 
 
+def random_actions(env):
+    """A function of no arguments drawing uniform actions ``[N, 2]`` inside ``env.action_spec`` on its device.
+
+    It reads nothing back on the host. TorchRL's ``Bounded.rand`` checks its draw against the
+    bounds with two ``.any()`` reads per call: two device syncs per step on a GPU, which would
+    be timed as the env's (a policy's actions cost none).
+    """
+    import torch
+
+    spec = env.action_spec
+    low, high = spec.space.low, spec.space.high
+
+    def draw():
+        return torch.minimum(torch.rand(spec.shape, device=low.device).mul_(high - low).add_(low), high)
+
+    return draw
+
+
 def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, device=None, seed: int = 0,
               tasks=None, sim: dict | None = None, warmup_steps: int = WARMUP_STEPS) -> BenchResult:
     """Time ``BarnNavEnv.step_and_maybe_reset`` with random on-device actions.
@@ -150,7 +168,8 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
     td = env.reset()
     if hasattr(env.sim_backend, "warmup"):  # compile every shape before timing (jitted backends)
         env.sim_backend.warmup()
-    td.set("action", env.action_spec.rand())
+    actions = random_actions(env)
+    td.set("action", actions())
     _, td = env.step_and_maybe_reset(td)
     _sync(dev)
     compile_s = time.perf_counter() - t0
@@ -159,7 +178,7 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
         nonlocal td
         t0 = time.perf_counter()
         for _ in range(n):
-            td.set("action", env.action_spec.rand())
+            td.set("action", actions())
             _, td = env.step_and_maybe_reset(td)
         _sync(dev)
         return time.perf_counter() - t0
@@ -220,10 +239,11 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     td = env.reset()
     if hasattr(sim, "warmup"):
         sim.warmup()
+    actions = random_actions(env)
     for _ in range(20):
-        td.set("action", env.action_spec.rand())
+        td.set("action", actions())
         _, td = env.step_and_maybe_reset(td)
-    action = env.action_spec.rand()
+    action = actions()
     timings: list[PartTiming] = []
 
     def timed(part, fn, n=reps):
@@ -238,7 +258,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
 
     def full_step():
         nonlocal td
-        td.set("action", env.action_spec.rand())
+        td.set("action", actions())
         _, td = env.step_and_maybe_reset(td)
         return td
 

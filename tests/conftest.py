@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from barn_nav.maps.generator import generate_taskset
 from barn_nav.maps.paths import shortest_paths
@@ -18,3 +20,21 @@ def taskset_path(tmp_path_factory):
     ts.path_length = lengths.astype(np.float32)
     ts.split = np.where(np.arange(len(ts)) % 3 == 2, 1, 0).astype(np.int8)
     return ts.save(tmp_path_factory.mktemp("tasks") / "tasks.npz")
+
+
+class HostReads(TorchDispatchMode):
+    """Counts the tensor values read on the host (``bool(t)``, ``t.item()``: a device sync each on a GPU)."""
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.count += func is torch.ops.aten._local_scalar_dense.default
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.fixture
+def host_reads():
+    """:class:`HostReads`, a context manager counting host reads of tensor values."""
+    return HostReads

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 
+import torch
+
+from gcl.bench import random_actions
 from gcl.cli import main
 
 
@@ -13,6 +16,20 @@ def test_bench_env_reports_positive_throughput(capsys):
     (result,) = json.loads(capsys.readouterr().out)
     assert result["name"] == "env" and result["backend"] == "mujoco" and result["num_envs"] == 2
     assert result["steps"] == 3 and result["steps_per_s"] > 0 and result["run_s"] > 0
+
+
+def test_random_actions_fill_the_action_spec_without_reading_the_device(host_reads):
+    from barn_nav.env import BarnNavEnv
+
+    env = BarnNavEnv(num_envs=64, backend="mujoco")
+    draw = random_actions(env)
+    with host_reads() as counter:
+        actions = torch.stack([draw() for _ in range(50)])
+    assert counter.count == 0  # TorchRL's Bounded.rand reads two values per draw
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    assert actions.shape == (50, 64, 2) and (actions >= low).all() and (actions <= high).all()
+    spread = (actions.amax((0, 1)) - actions.amin((0, 1))) / (high[0] - low[0])
+    assert (spread > 0.95).all() and env.action_spec.is_in(actions[0])
 
 
 def test_bench_env_times_each_size_and_the_reference_beside_it(capfd):

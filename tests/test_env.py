@@ -226,6 +226,21 @@ def test_step_and_maybe_reset_restarts_finished_envs(env):
     assert (env.current_task_index >= 0).all()  # auto-reset gives no task: drawn from the pool
 
 
+def test_step_and_maybe_reset_reads_few_values_on_the_host(env, host_reads):
+    # the action check, TorchRL's any-done test (read twice) and, with a reset, its partial-reset update
+    td = reset_with(env, POOL[[WALL, WALL, WALL]])
+    reads = []
+    for _ in range(30):
+        td["action"] = torch.tensor(FORWARD).expand(N, 2).clone()
+        with host_reads() as counter:
+            step, td = env.step_and_maybe_reset(td)
+        reads.append(counter.count)
+        if step["next", "done"].any():
+            break
+    assert step["next", "done"].all()
+    assert reads[:-1] == [3] * (len(reads) - 1) and reads[-1] == 4
+
+
 def test_sim_state_resumes_bit_identically(env):
     env.set_seed(7)
     td = reset_with(env, POOL[[2, 3, EMPTY]])

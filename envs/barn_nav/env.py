@@ -245,6 +245,14 @@ class BarnNavEnv(EnvBase):
         td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return td
 
+    def _reset_check_done(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> None:
+        """Skip TorchRL's check that no env is done after a reset.
+
+        :meth:`_reset` returns ``done``, ``terminated`` and ``truncated`` all False by
+        construction, so the check cannot fail, and it reads each of them on the host: three
+        device syncs per reset on a GPU, that is, per step of ``step_and_maybe_reset``.
+        """
+
     def _check_task_rows(self, task: torch.Tensor) -> torch.Tensor:
         n = self.num_envs
         if task.shape != (n, GRID_SIZE, GRID_SIZE):
