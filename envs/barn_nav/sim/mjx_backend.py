@@ -23,6 +23,7 @@ interface shared with the ``mujoco`` backend, bridged by DLPack without host cop
 from __future__ import annotations
 
 import contextlib
+from functools import partial
 from typing import NamedTuple
 
 import barn_nav.sim  # noqa: F401  (sets the XLA memory flags before jax loads)
@@ -268,46 +269,46 @@ class MjxSim:
             route_field=put(state.route_field, fields),
         )
 
-    def reset_rows_cached(self, state: SimState, cache: RouteCache | None, rows, grids):
-        """:meth:`reset_rows` with the route fields of known tasks from ``cache``; returns ``(state, cache)``.
-
-        Rows whose task the cache lacks get their field computed and added to the cache (a
-        ``lax.cond``: when every row is known nothing is computed). ``cache=None`` computes
-        every field and caches nothing.
-        """
-        if not self.uses_route or cache is None:
-            return self.reset_rows(state, rows, grids), cache
-        keys, slot, hit = route_cache_lookup(cache, grids)
-        miss = (rows < state.pose.shape[0]) & ~hit  # padding rows are not envs
-
-        def known():
-            return cache.fields[slot], cache
-
-        def compute():
-            fields = jnp.where(hit[:, None, None], cache.fields[slot], self.route_fields(grids))
-            return fields, route_cache_insert(cache, keys, grids, fields, miss)
-
-        fields, cache = jax.lax.cond(miss.any(), compute, known)
-        return self.reset_rows(state, rows, grids, fields), cache
-
     def reset_masked(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
         """Restart the envs where ``mask [N]`` on their rows of ``grids [N, 30, 30]``, all on the device.
 
-        The restarted rows are gathered into ``bucket`` padded rows when they fit (the usual
-        trickle of finished episodes), else into ``N`` (a ``lax.cond``), so the work scales with
-        the rows restarted and the caller need not count them. Returns ``(state, cache,
-        outputs)`` with the outputs of :meth:`observe`.
+        Two choices are made on the device, as one ``lax.switch`` (XLA reads its branch index on
+        the host: one device sync per reset): the restarted rows are gathered into ``bucket``
+        padded rows when they fit (the usual trickle of finished episodes), else into ``N``, so
+        the work scales with the rows restarted and the caller need not count them; and their
+        route fields come from ``cache``, computed (and added to it) only when some restarted
+        task is not there. ``cache=None`` computes every field and caches nothing. Returns
+        ``(state, cache, outputs)`` with the outputs of :meth:`observe`.
         """
         n = mask.shape[0]
+        sizes = (bucket, n) if bucket < n else (n,)
+        too_many = (mask.sum() > bucket).astype(jnp.int32)
 
-        def restart(size):
+        def rows_of(size):  # the restarted rows, padded with n; and the grid row of each
             rows = jnp.nonzero(mask, size=size, fill_value=n)[0].astype(jnp.int32)
-            return self.reset_rows_cached(state, cache, rows, grids[jnp.minimum(rows, n - 1)])
+            return rows, jnp.minimum(rows, n - 1)
 
-        if bucket >= n:
-            state, cache = restart(n)
+        if not self.uses_route or cache is None:
+            def restart(size):
+                rows, at = rows_of(size)
+                return self.reset_rows(state, rows, grids[at]), cache
+
+            branches = [partial(restart, size) for size in sizes]
+            index = too_many
         else:
-            state, cache = jax.lax.cond(mask.sum() <= bucket, lambda: restart(bucket), lambda: restart(n))
+            keys, slot, hit = route_cache_lookup(cache, grids)
+
+            def restart(size, compute):
+                rows, at = rows_of(size)
+                fields, new_cache = cache.fields[slot[at]], cache
+                if compute:
+                    fields = jnp.where(hit[at][:, None, None], fields, self.route_fields(grids[at]))
+                    new_cache = route_cache_insert(cache, keys[at], grids[at], fields, (rows < n) & ~hit[at])
+                return self.reset_rows(state, rows, grids[at], fields), new_cache
+
+            branches = [partial(restart, size, compute) for size in sizes for compute in (False, True)]
+            index = 2 * too_many + (mask & ~hit).any().astype(jnp.int32)
+        state, cache = jax.lax.switch(index, branches) if len(branches) > 1 else branches[0]()
         return state, cache, self.observe(state)
 
     def step(self, state: SimState, action) -> tuple[SimState, dict]:
@@ -521,8 +522,8 @@ class MjxBackend:
 
     A :meth:`reset` is one jitted call (:meth:`MjxSim.reset_masked`): it picks the envs to restart
     on the device and takes route fields from :attr:`route_cache`, computing only those of new
-    tasks, without waiting on the torch side (XLA may read each ``lax.cond``
-    predicate on the host). A :meth:`step` is one jitted call too; the outputs of both cross to
+    tasks, without waiting on the torch side (XLA reads the index of its one ``lax.switch`` on
+    the host). A :meth:`step` is one jitted call too; the outputs of both cross to
     torch as three packed arrays (:func:`pack_outputs`).
 
     All outputs are dicts of torch tensors on ``device`` (zero-copy views of JAX buffers):
