@@ -257,6 +257,22 @@ def test_jax_lidar_variants_equal_numpy_twin():
             np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
 
 
+def test_scan_from_a_shared_pose_casts_the_fixed_cylinders_once_with_the_same_ranges():
+    """``MjxSim.scan(shared_pose=True)`` (a reset's start pose on every row) reads what the per-row scan reads."""
+    sim = SimConfig(num_beams=16, max_interior_obstacles=40)
+    core = MjxSim(sim, RewardConfig(), _slot_model(sim))
+    grids = np.stack([G.open_field()] * 3)
+    grids[1, 1:-1, 3:6] = True  # a block just ahead of the start pose
+    grids[2, 5:9, 0:30:4] = True
+    pose = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (3, 3))
+    obstacles = core.slots_from_grids(jnp.asarray(grids))
+    per_row, shared = (jax.jit(core.scan, static_argnames="shared_pose")(pose, obstacles, shared_pose=flag)
+                       for flag in (False, True))
+    assert shared.shape == per_row.shape == (3, 16)
+    np.testing.assert_allclose(np.asarray(shared), np.asarray(per_row), atol=1e-5)  # float32, fused differently
+    assert (np.asarray(shared)[1] < np.asarray(shared)[0]).any()  # the block is seen
+
+
 def test_lidar_chunk_default_is_chosen_per_platform():
     from barn_nav.sim.config import LIDAR_CHUNK_BY_PLATFORM
 

@@ -171,11 +171,14 @@ class MjxSim:
         return mjx.kinematics(self.model, data)
 
     def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None,
-             skip_parked: bool | None = None, disjoint: bool | None = None):
+             skip_parked: bool | None = None, disjoint: bool | None = None, shared_pose: bool = False):
         """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``.
 
         ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override the
         ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's variants).
+        ``shared_pose``: every row is at ``pose[0]`` (a reset's start pose), so the fixed cylinders
+        are cast from one row. Under ``jit`` that row is a constant, which XLA folds at compile time
+        (cheap for one row, seconds for a batch of 16384).
         """
         sim = self.sim
         chunk = self.lidar_chunk if chunk is None else chunk
@@ -184,7 +187,8 @@ class MjxSim:
         disjoint = sim.lidar_disjoint if disjoint is None else disjoint
         origin, yaw = self.laser_pose(pose)
         s = self.scene
-        fixed = lidar.ray_circle_ranges(origin, yaw, s.fixed, s.beam_angles, s.radius, s.max_range,
+        at = slice(0, 1) if shared_pose else slice(None)
+        fixed = lidar.ray_circle_ranges(origin[at], yaw[at], s.fixed, s.beam_angles, s.radius, s.max_range,
                                         chunk=chunk, obstacles_first=first, disjoint=disjoint)
         # occupied slots come first in every row: cast only up to the batch's fullest task
         occupied = (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1).max() if skip else None
@@ -265,7 +269,7 @@ class MjxSim:
             start_distance=put(state.start_distance, rules.START_GOAL_DISTANCE),
             success=put(state.success, False),
             collision=put(state.collision, False),
-            lidar=put(state.lidar, self.scan(pose, obstacles)),
+            lidar=put(state.lidar, self.scan(pose, obstacles, shared_pose=True)),
             route_field=put(state.route_field, fields),
         )
 
