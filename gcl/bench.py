@@ -222,8 +222,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     envs, by the backend and by TorchRL (``env.reset`` with ``_reset`` and their tasks), with
     the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
     ``reset_rows`` with cached and with computed route fields; and the route-cache lookup.
-    ``lidar_variants`` (``mjx``) adds the lidar scan under every layout of :data:`LIDAR_VARIANTS`
-    (``SimConfig.lidar_*``). ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ
+    ``lidar_variants`` (``mjx``) adds the lidar scan under every XLA layout of :data:`LIDAR_VARIANTS`
+    (``SimConfig.lidar_*``), and on a GPU by the Pallas kernel if that is not the env's. ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ
     from the defaults.
     """
     import torch
@@ -276,14 +276,17 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         scan, collides = jax.jit(core.scan), jax.jit(core.collides)
         distance = jax.jit(core.route_distance)
         # the pieces of the jitted step, each jitted alone (the step runs them fused)
-        timed("  lidar scan (1 per step)", lambda: scan(state.pose, state.obstacles))
+        timed(f"  lidar scan (1 per step; {core.lidar_kernel})", lambda: scan(state.pose, state.obstacles))
         timed(f"  footprint collision (1 of {core.sim.substeps} per step)",
               lambda: collides(state.pose, state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
         if lidar_variants:
+            if core.lidar_kernel != "pallas" and not core._interpret_kernel:
+                kernel_scan = jax.jit(partial(core.scan, kernel="pallas"))
+                timed("  lidar scan, Pallas kernel", lambda: kernel_scan(state.pose, state.obstacles))
             for chunk, first, skip, disjoint in LIDAR_VARIANTS:
                 variant = jax.jit(partial(core.scan, chunk=chunk, obstacles_first=first, skip_parked=skip,
-                                          disjoint=disjoint))
+                                          disjoint=disjoint, kernel="xla"))
                 layout = "[K, N, B]" if first else "[N, B, K]"
                 loop = ", to fullest" if chunk and skip else (", all slots" if chunk else "")
                 timed(f"  lidar scan, chunk {chunk}, {layout}{loop}{', near root' if disjoint else ''}",

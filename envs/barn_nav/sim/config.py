@@ -38,6 +38,11 @@ def _from_mapping(cls, data: Mapping[str, Any] | None, source: str):
 
 #: ``SimConfig.lidar_chunk=None`` per JAX platform (measured with ``gcl bench parts --lidar-variants``)
 LIDAR_CHUNK_BY_PLATFORM = {"cpu": 32, "default": 0}
+#: the values of ``SimConfig.lidar_kernel``
+LIDAR_KERNELS = ("xla", "pallas")
+#: ``SimConfig.lidar_kernel=None`` per JAX platform: the Pallas kernel on a GPU (H200: 1.55 -> 0.86 ms per
+#: scan at 4096 envs, 6.37 -> 3.07 ms at 16384), XLA elsewhere (Pallas only interprets kernels on the CPU)
+LIDAR_KERNEL_BY_PLATFORM = {"gpu": "pallas", "cuda": "pallas", "default": "xla"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +83,12 @@ class SimConfig:
             handles a laser inside a cylinder apart, which is exact because BARN's cylinders never
             overlap (same ranges, fewer operations per term; H100, 16384 envs, broadcast:
             6.4 ms against 6.9 ms).
+        lidar_kernel: how the ``mjx`` backend computes the beam-obstacle terms: ``"xla"`` (the
+            fused broadcast or chunked loop above) or ``"pallas"`` (one Pallas kernel over the
+            fixed and slot cylinders together, :mod:`barn_nav.sim.lidar_kernel`; on a GPU it
+            compiles through Triton, elsewhere it runs in Pallas' interpreter, slowly). ``None``
+            (the default) picks per platform, :data:`LIDAR_KERNEL_BY_PLATFORM`. Same ranges (it
+            implies ``lidar_disjoint``; the chunk settings do not apply to it).
     """
 
     control_dt: float = 0.15
@@ -98,6 +109,7 @@ class SimConfig:
     lidar_obstacles_first: bool = False
     lidar_skip_parked: bool = True
     lidar_disjoint: bool = True
+    lidar_kernel: str | None = None
 
     def __post_init__(self):
         checks = {
@@ -115,6 +127,7 @@ class SimConfig:
             "time_limit_s": self.time_limit_s >= self.control_dt,
             "lidar_chunk": self.lidar_chunk is None or (int(self.lidar_chunk) == self.lidar_chunk
                                                           and self.lidar_chunk >= 0),
+            "lidar_kernel": self.lidar_kernel in (None, *LIDAR_KERNELS),
         }
         for key, ok in checks.items():
             if not ok:
@@ -135,6 +148,12 @@ class SimConfig:
         if self.lidar_chunk is not None:
             return int(self.lidar_chunk)
         return LIDAR_CHUNK_BY_PLATFORM.get(platform, LIDAR_CHUNK_BY_PLATFORM["default"])
+
+    def lidar_kernel_on(self, platform: str) -> str:
+        """``lidar_kernel`` resolved for a JAX platform (``"cpu"``, ``"gpu"``, ``"cuda"``, ...)."""
+        if self.lidar_kernel is not None:
+            return self.lidar_kernel
+        return LIDAR_KERNEL_BY_PLATFORM.get(platform, LIDAR_KERNEL_BY_PLATFORM["default"])
 
     def beam_angles(self) -> np.ndarray:
         """Beam directions in the laser frame, ``[num_beams]`` float64 rad, counter-clockwise."""

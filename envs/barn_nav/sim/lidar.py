@@ -105,13 +105,46 @@ def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: in
     cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
     if disjoint:
         near = _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, True, origin.dtype)
-        inside = lx * lx + ly * ly < radius * radius  # [N, K]: at most one per laser
-        first = jnp.argmax(inside, axis=1)
-        rows = jnp.arange(lx.shape[0])
-        wall = _first_hits(jnp, lx[rows, first][:, None], ly[rows, first][:, None], cos_a, sin_a, radius, max_range)
-        return jnp.where(inside.any(axis=1)[:, None], wall, near)
+        return _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range)
     return _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, False,
                  origin.dtype)
+
+
+def _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range):
+    """Near-root ranges ``near [N, B]`` with the far wall of the circle a laser is inside, if any.
+
+    For disjoint circles (see :func:`ray_circle_ranges`' ``disjoint``), ``lx, ly [N, K]``.
+    """
+    inside = lx * lx + ly * ly < radius * radius  # [N, K]: at most one per laser
+    first = jnp.argmax(inside, axis=1)
+    rows = jnp.arange(lx.shape[0])
+    wall = _first_hits(jnp, lx[rows, first][:, None], ly[rows, first][:, None], cos_a, sin_a, radius, max_range)
+    return jnp.where(inside.any(axis=1)[:, None], wall, near)
+
+
+@partial(jax.jit, static_argnames=("radius", "max_range", "interpret"))
+def ray_circle_ranges_kernel(origin, yaw, centres, angles, counts, radius: float, max_range: float,
+                             interpret: bool = False):
+    """:func:`ray_circle_ranges` with ``disjoint=True``, the beam-obstacle terms in one Pallas kernel.
+
+    Args:
+        origin, yaw, angles, radius, max_range: as :func:`ray_circle_ranges`.
+        centres: ``[N, K, 2]`` disjoint circle centres per environment (m).
+        counts: ``[N]`` int, how many leading centres of each row are cast against (the rest,
+            e.g. parked slots, are ignored).
+        interpret: run the kernel in Pallas' interpreter (CPU tests; slow).
+
+    Returns:
+        ``[N, B]`` ranges (m), float32. See :mod:`barn_nav.sim.lidar_kernel`.
+    """
+    from barn_nav.sim.lidar_kernel import near_ranges
+
+    lx, ly = _laser_frame(jnp, origin, yaw, centres)
+    cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
+    near = near_ranges(lx, ly, cos_a, sin_a, counts, radius=radius, max_range=max_range, interpret=interpret)
+    valid = jnp.arange(lx.shape[1])[None, :] < counts[:, None]
+    lx, ly = jnp.where(valid, lx, _FAR), jnp.where(valid, ly, _FAR)
+    return _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range).astype(jnp.float32)
 
 
 def _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, near_only, dtype):

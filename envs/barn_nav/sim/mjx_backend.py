@@ -121,7 +121,11 @@ class MjxSim:
         self.sim, self.reward = sim, reward
         self.num_slots = sim.max_interior_obstacles
         #: obstacles per chunk of the ray caster on this device (``SimConfig.lidar_chunk`` resolved)
-        self.lidar_chunk = sim.lidar_chunk_on((device or jax.devices()[0]).platform)
+        platform = (device or jax.devices()[0]).platform
+        self.lidar_chunk = sim.lidar_chunk_on(platform)
+        #: ``"xla"`` or ``"pallas"`` (``SimConfig.lidar_kernel`` resolved); the kernel runs interpreted off the GPU
+        self.lidar_kernel = sim.lidar_kernel_on(platform)
+        self._interpret_kernel = platform not in ("gpu", "cuda")
         mj_model = _without_contacts(mj_model)
         self.model = mjx.put_model(mj_model, device=device)
         self.laser_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, mjcf.LASER_SITE)
@@ -171,15 +175,19 @@ class MjxSim:
         return mjx.kinematics(self.model, data)
 
     def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None,
-             skip_parked: bool | None = None, disjoint: bool | None = None, shared_pose: bool = False):
+             skip_parked: bool | None = None, disjoint: bool | None = None, shared_pose: bool = False,
+             kernel: str | None = None):
         """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``.
 
-        ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override the
-        ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's variants).
+        ``kernel``, ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override the
+        ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's variants;
+        the last four apply to ``kernel="xla"``).
         ``shared_pose``: every row is at ``pose[0]`` (a reset's start pose), so the fixed cylinders
         are cast from one row. Under ``jit`` that row is a constant, which XLA folds at compile time
         (cheap for one row, seconds for a batch of 16384).
         """
+        if (self.lidar_kernel if kernel is None else kernel) == "pallas":
+            return self._scan_kernel(pose, obstacles)
         sim = self.sim
         chunk = self.lidar_chunk if chunk is None else chunk
         first = sim.lidar_obstacles_first if obstacles_first is None else obstacles_first
@@ -195,6 +203,20 @@ class MjxSim:
         slots = lidar.ray_circle_ranges(origin, yaw, obstacles, s.beam_angles, s.radius, s.max_range,
                                         chunk=chunk, num_valid=occupied, obstacles_first=first, disjoint=disjoint)
         return jnp.minimum(fixed, slots)
+
+    def _scan_kernel(self, pose, obstacles):
+        """:meth:`scan` by the Pallas kernel: fixed and slot cylinders in one ``[N, F + K]`` walk.
+
+        (A reset's shared start pose needs no special case: XLA does not fold the kernel's call.)
+        """
+        s, n = self.scene, pose.shape[0]
+        origin, yaw = self.laser_pose(pose)
+        fixed = jnp.broadcast_to(s.fixed, (n, *s.fixed.shape))
+        centres = jnp.concatenate([fixed, obstacles.astype(jnp.float32)], axis=1)
+        # occupied slots come first in every row: cast against the fixed ones and those
+        counts = s.fixed.shape[0] + (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1)
+        return lidar.ray_circle_ranges_kernel(origin, yaw, centres, s.beam_angles, counts, s.radius, s.max_range,
+                                              interpret=self._interpret_kernel)
 
     def collides(self, pose, obstacles):
         """Footprint overlap ``[N]`` bool at poses ``[N, 3]``."""
