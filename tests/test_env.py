@@ -241,6 +241,41 @@ def test_step_and_maybe_reset_reads_few_values_on_the_host(env, host_reads):
     assert reads[:-1] == [3] * (len(reads) - 1) and reads[-1] == 4
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_resets_without_host_reads_give_torchrl_s_results(backend, host_reads):
+    """``host_reads=False`` (a GPU env's resets: no any-done read, a row-wise merge) matches TorchRL's resets.
+
+    One task in the pool, so that the two runs draw the same tasks whatever the reset calls.
+    """
+    env = BarnNavEnv(num_envs=N, backend=backend, device="cpu", tasks=POOL[[WALL]], seed=0)
+    actions = torch.tensor([[FORWARD[0], 0.0], [1.5, 0.3], [1.0, -0.2]])
+    runs = {}
+    for flag in (True, False):
+        env.host_reads = flag
+        td, steps, reads = env.reset(), [], 0
+        for _ in range(25):
+            td["action"] = actions.clone()
+            with host_reads() as counter:
+                step, td = env.step_and_maybe_reset(td)
+            reads += counter.count
+            steps.append((step.clone(), td.clone()))
+        runs[flag] = steps, reads
+    (torchrl_steps, torchrl_reads), (own_steps, own_reads) = runs[True], runs[False]
+    done = torch.stack([s["next", "done"].reshape(-1) for s, _ in own_steps])
+    assert (done.any(1) & ~done.all(1)).any()  # some steps restart some envs but not all
+    for (a_step, a_next), (b_step, b_next) in zip(torchrl_steps, own_steps):
+        assert (a_step == b_step).all()
+        assert set(a_next.keys()) == set(b_next.keys())
+        rows = a_step["next", "done"].reshape(-1)
+        for key in a_next.keys():
+            if key == "action":  # only in the input: zeroed on restarted rows (as TorchRL's partial reset does)
+                assert (b_next[key][rows] == 0).all() and torch.equal(b_next[key][~rows], a_next[key][~rows])
+            else:
+                assert torch.equal(a_next[key], b_next[key]), key
+    if backend == "mjx":  # the action check only: no any-done read, no merge reads
+        assert own_reads == 25 and torchrl_reads > own_reads
+
+
 def test_sim_state_resumes_bit_identically(env):
     env.set_seed(7)
     td = reset_with(env, POOL[[2, 3, EMPTY]])

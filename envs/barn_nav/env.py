@@ -163,6 +163,10 @@ class BarnNavEnv(EnvBase):
         self.sim = sim if sim is not None else SimConfig()
         self.reward_config = reward if reward is not None else RewardConfig()
         self.check_actions = bool(check_actions)
+        #: whether resets read on the host, as TorchRL does, which envs are done and whether all
+        #: rows are reset (free on the CPU; on a GPU each read waits for the queued work, so a
+        #: GPU env does without: see :meth:`maybe_reset` and :meth:`_reset_proc_data`)
+        self.host_reads = device.type == "cpu"
         self.tasks = task_tensor(tasks).to(device)
         # checked once here, so resets that draw from the pool need no check (no host sync)
         check_slot_tasks(torch.ones(len(self.tasks), dtype=torch.bool, device=device), self.tasks,
@@ -252,6 +256,49 @@ class BarnNavEnv(EnvBase):
         construction, so the check cannot fail, and it reads each of them on the host: three
         device syncs per reset on a GPU, that is, per step of ``step_and_maybe_reset``.
         """
+
+    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Reset the envs that are done (the ``step_and_maybe_reset`` half after ``step_mdp``).
+
+        Without :attr:`host_reads` (a GPU env) this does not read on the host whether any env
+        is done (TorchRL's ``any_done``, one device sync per step that waits for the step's GPU
+        work): it always resets, with ``_reset`` set to ``done``; a reset of no env changes
+        nothing. With :attr:`host_reads` it is TorchRL's ``maybe_reset``.
+        """
+        if self.host_reads:
+            return super().maybe_reset(tensordict)
+        tensordict.set("_reset", tensordict.get("done").clone())
+        return self.reset(tensordict, select_reset_only=True)
+
+    def _reset_proc_data(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        """Merge a reset's output into the input tensordict on the reset rows.
+
+        With :attr:`host_reads`, TorchRL's merge, which reads ``_reset.all()`` and, for a partial
+        reset, builds its padding value on the host (two device syncs per reset on a GPU).
+        Without, the same merge as TorchRL's partial reset whatever the rows, without host
+        reads: entries of the reset output replace the input's on the reset rows (entries new
+        to the input are zero elsewhere); entries only in the input (e.g. the last ``action``)
+        are zeroed on those rows. (TorchRL's full reset keeps those instead.)
+        """
+        if self.host_reads:
+            return super()._reset_proc_data(tensordict, tensordict_reset)
+        self._complete_done(self.full_done_spec, tensordict_reset)
+        if tensordict is None:
+            return tensordict_reset
+        reset = tensordict.pop("_reset", None)
+        if reset is None:
+            return tensordict.update(tensordict_reset)
+        rows = reset.reshape(self.batch_size)
+        new_keys = set(tensordict_reset.keys(True, True))
+        for key in tensordict.keys(True, True):
+            if key not in new_keys:
+                old = tensordict.get(key)
+                tensordict.set(key, old.masked_fill(rows.reshape(-1, *[1] * (old.ndim - 1)), 0))
+        for key in new_keys:
+            new, old = tensordict_reset.get(key), tensordict.get(key, None)
+            at = rows.reshape(-1, *[1] * (new.ndim - 1))
+            tensordict.set(key, new.masked_fill(~at, 0) if old is None else torch.where(at, new, old))
+        return tensordict
 
     def _check_task_rows(self, task: torch.Tensor) -> torch.Tensor:
         n = self.num_envs
