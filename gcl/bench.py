@@ -223,8 +223,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
     ``reset_rows`` with cached and with computed route fields; and the route-cache lookup.
     ``lidar_variants`` (``mjx``) adds the lidar scan under every XLA layout of :data:`LIDAR_VARIANTS`
-    (``SimConfig.lidar_*``), and on a GPU by the Pallas kernel if that is not the env's. ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ
-    from the defaults.
+    (``SimConfig.lidar_*``), and on a GPU by the Pallas kernel if that is not the env's.
+    ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults.
     """
     import torch
     from tensordict import TensorDict
@@ -281,7 +281,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
               lambda: collides(state.pose, state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
         if lidar_variants:
-            if core.lidar_kernel != "pallas" and not core._interpret_kernel:
+            if core.lidar_kernel != "pallas" and not core.lidar_kernel_interpreted:
                 kernel_scan = jax.jit(partial(core.scan, kernel="pallas"))
                 timed("  lidar scan, Pallas kernel", lambda: kernel_scan(state.pose, state.obstacles))
             for chunk, first, skip, disjoint in LIDAR_VARIANTS:

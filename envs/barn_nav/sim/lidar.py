@@ -110,12 +110,15 @@ def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: in
                  origin.dtype)
 
 
-def _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range):
+def _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range, counted=None):
     """Near-root ranges ``near [N, B]`` with the far wall of the circle a laser is inside, if any.
 
-    For disjoint circles (see :func:`ray_circle_ranges`' ``disjoint``), ``lx, ly [N, K]``.
+    For disjoint circles (see :func:`ray_circle_ranges`' ``disjoint``), ``lx, ly [N, K]``;
+    ``counted [N, K]`` bool, optional: only those circles count.
     """
     inside = lx * lx + ly * ly < radius * radius  # [N, K]: at most one per laser
+    if counted is not None:
+        inside = inside & counted
     first = jnp.argmax(inside, axis=1)
     rows = jnp.arange(lx.shape[0])
     wall = _first_hits(jnp, lx[rows, first][:, None], ly[rows, first][:, None], cos_a, sin_a, radius, max_range)
@@ -142,9 +145,8 @@ def ray_circle_ranges_kernel(origin, yaw, centres, angles, counts, radius: float
     lx, ly = _laser_frame(jnp, origin, yaw, centres)
     cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
     near = near_ranges(lx, ly, cos_a, sin_a, counts, radius=radius, max_range=max_range, interpret=interpret)
-    valid = jnp.arange(lx.shape[1])[None, :] < counts[:, None]
-    lx, ly = jnp.where(valid, lx, _FAR), jnp.where(valid, ly, _FAR)
-    return _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range).astype(jnp.float32)
+    counted = jnp.arange(lx.shape[1])[None, :] < counts[:, None]
+    return _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range, counted).astype(jnp.float32)
 
 
 def _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, near_only, dtype):

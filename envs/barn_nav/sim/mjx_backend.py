@@ -102,6 +102,11 @@ class SceneConstants(NamedTuple):
         )
 
 
+def _occupied_slots(obstacles):
+    """Occupied (not parked) slots per env ``[N]`` of slot centres ``[N, K, 2]``; they fill the first slots."""
+    return (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1)
+
+
 def _body_point(pose, xy):
     """World position of body-frame point ``xy [2]`` for poses ``[N, 3]`` -> ``[N, 2]``."""
     c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
@@ -123,9 +128,10 @@ class MjxSim:
         #: obstacles per chunk of the ray caster on this device (``SimConfig.lidar_chunk`` resolved)
         platform = (device or jax.devices()[0]).platform
         self.lidar_chunk = sim.lidar_chunk_on(platform)
-        #: ``"xla"`` or ``"pallas"`` (``SimConfig.lidar_kernel`` resolved); the kernel runs interpreted off the GPU
+        #: ``"xla"`` or ``"pallas"`` (``SimConfig.lidar_kernel`` resolved)
         self.lidar_kernel = sim.lidar_kernel_on(platform)
-        self._interpret_kernel = platform not in ("gpu", "cuda")
+        #: whether the Pallas kernel runs in Pallas' interpreter (off the GPU) rather than compiled
+        self.lidar_kernel_interpreted = platform not in ("gpu", "cuda")
         mj_model = _without_contacts(mj_model)
         self.model = mjx.put_model(mj_model, device=device)
         self.laser_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, mjcf.LASER_SITE)
@@ -199,7 +205,7 @@ class MjxSim:
         fixed = lidar.ray_circle_ranges(origin[at], yaw[at], s.fixed, s.beam_angles, s.radius, s.max_range,
                                         chunk=chunk, obstacles_first=first, disjoint=disjoint)
         # occupied slots come first in every row: cast only up to the batch's fullest task
-        occupied = (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1).max() if skip else None
+        occupied = _occupied_slots(obstacles).max() if skip else None
         slots = lidar.ray_circle_ranges(origin, yaw, obstacles, s.beam_angles, s.radius, s.max_range,
                                         chunk=chunk, num_valid=occupied, obstacles_first=first, disjoint=disjoint)
         return jnp.minimum(fixed, slots)
@@ -214,9 +220,9 @@ class MjxSim:
         fixed = jnp.broadcast_to(s.fixed, (n, *s.fixed.shape))
         centres = jnp.concatenate([fixed, obstacles.astype(jnp.float32)], axis=1)
         # occupied slots come first in every row: cast against the fixed ones and those
-        counts = s.fixed.shape[0] + (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1)
+        counts = s.fixed.shape[0] + _occupied_slots(obstacles)
         return lidar.ray_circle_ranges_kernel(origin, yaw, centres, s.beam_angles, counts, s.radius, s.max_range,
-                                              interpret=self._interpret_kernel)
+                                              interpret=self.lidar_kernel_interpreted)
 
     def collides(self, pose, obstacles):
         """Footprint overlap ``[N]`` bool at poses ``[N, 3]``."""
