@@ -222,8 +222,9 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     envs, by the backend and by TorchRL (``env.reset`` with ``_reset`` and their tasks), with
     the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
     ``reset_rows`` with cached and with computed route fields; and the route-cache lookup.
-    ``lidar_variants`` (``mjx``) adds the lidar scan under every XLA layout of :data:`LIDAR_VARIANTS`
-    (``SimConfig.lidar_*``), and on a GPU by the Pallas kernel if that is not the env's.
+    ``lidar_variants`` (``mjx``) adds the lidar scan by each ``SimConfig.lidar_method`` and
+    ``lidar_kernel`` that is not the env's (Pallas kernels on a GPU only), and under every XLA
+    layout of :data:`LIDAR_VARIANTS` (``SimConfig.lidar_*``) of the brute-force method.
     ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults.
     """
     import torch
@@ -271,22 +272,28 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         from barn_nav.sim import mjx_backend as mjx_mod
 
         jax_action = mjx_mod.to_jax(action.contiguous())
-        timed("jitted JAX step", lambda: sim._step(sim.state, jax_action))
+        step = jax.jit(sim._packed_step)  # not donating its state (the backend's step does)
+        timed("jitted JAX step", lambda: step(sim.state, jax_action))
         core, state = sim.core, sim.state
         scan, collides = jax.jit(core.scan), jax.jit(core.collides)
         distance = jax.jit(core.route_distance)
         # the pieces of the jitted step, each jitted alone (the step runs them fused)
-        timed(f"  lidar scan (1 per step; {core.lidar_kernel})", lambda: scan(state.pose, state.obstacles))
+        timed(f"  lidar scan (1 per step; {core.lidar_method}, {core.lidar_kernel})",
+              lambda: scan(state.pose, state.obstacles))
         timed(f"  footprint collision (1 of {core.sim.substeps} per step)",
               lambda: collides(state.pose, state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
         if lidar_variants:
-            if core.lidar_kernel != "pallas" and not core.lidar_kernel_interpreted:
-                kernel_scan = jax.jit(partial(core.scan, kernel="pallas"))
-                timed("  lidar scan, Pallas kernel", lambda: kernel_scan(state.pose, state.obstacles))
+            for method in ("brute", "lattice"):  # each by the other kernel than the env's (compiled ones only)
+                for kernel in ("xla", "pallas"):
+                    if (method, kernel) == (core.lidar_method, core.lidar_kernel) or (
+                            kernel == "pallas" and core.lidar_kernel_interpreted):
+                        continue
+                    variant = jax.jit(partial(core.scan, method=method, kernel=kernel))
+                    timed(f"  lidar scan, {method}, {kernel}", lambda v=variant: v(state.pose, state.obstacles))
             for chunk, first, skip, disjoint in LIDAR_VARIANTS:
                 variant = jax.jit(partial(core.scan, chunk=chunk, obstacles_first=first, skip_parked=skip,
-                                          disjoint=disjoint, kernel="xla"))
+                                          disjoint=disjoint, kernel="xla", method="brute"))
                 layout = "[K, N, B]" if first else "[N, B, K]"
                 loop = ", to fullest" if chunk and skip else (", all slots" if chunk else "")
                 timed(f"  lidar scan, chunk {chunk}, {layout}{loop}{', near root' if disjoint else ''}",

@@ -70,7 +70,7 @@ def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
                  "--json"]) == 0
     parts = {p["part"]: p for p in json.loads(capsys.readouterr().out)}
     assert {"env.step_and_maybe_reset", "env.step (no reset)", "backend.step", "jitted JAX step",
-            "  lidar scan (1 per step; xla)", "  footprint collision (1 of 3 per step)",
+            "  lidar scan (1 per step; brute, xla)", "  footprint collision (1 of 3 per step)",
             "  route distance lookup (1 of 2 per step)", "backend.reset of 1 envs",
             "env.reset of 1 envs (TorchRL partial reset)", "reset_rows, 4 rows, cached fields", "reset_rows, 4 rows, computed fields",
             "route cache lookup, 4 rows"} == set(parts)
@@ -88,6 +88,8 @@ def test_bench_parts_lidar_variants_time_every_layout(capsys):
     assert "  lidar scan, chunk 32, [K, N, B], to fullest" in variants and "  lidar scan, chunk 0, [N, B, K]" in variants
     assert "  lidar scan, chunk 64, [N, B, K], all slots" in variants
     assert "  lidar scan, chunk 32, [K, N, B], to fullest, near root" in variants
+    assert parts["  lidar scan, lattice, xla"] > 0  # the other method (Pallas kernels: on a GPU only)
+    assert not any("pallas" in name for name in parts)
 
 
 def test_bench_maps_reports_generation_rate(capsys):

@@ -40,6 +40,11 @@ def _from_mapping(cls, data: Mapping[str, Any] | None, source: str):
 LIDAR_CHUNK_BY_PLATFORM = {"cpu": 32, "default": 0}
 #: the values of ``SimConfig.lidar_kernel``
 LIDAR_KERNELS = ("xla", "pallas")
+#: the values of ``SimConfig.lidar_method``
+LIDAR_METHODS = ("brute", "lattice")
+#: ``SimConfig.lidar_method=None`` per JAX platform: the lattice march on a GPU (H100, Pallas: 3.26 -> 0.87 ms
+#: per scan at 16384 envs), every cylinder elsewhere (JAX CPU, 64 envs: 9.3 ms brute force, 15.6 ms marching)
+LIDAR_METHOD_BY_PLATFORM = {"gpu": "lattice", "cuda": "lattice", "default": "brute"}
 #: ``SimConfig.lidar_kernel=None`` per JAX platform: the Pallas kernel on a GPU (H200: 1.55 -> 0.86 ms per
 #: scan at 4096 envs, 6.37 -> 3.07 ms at 16384), XLA elsewhere (Pallas only interprets kernels on the CPU)
 LIDAR_KERNEL_BY_PLATFORM = {"gpu": "pallas", "cuda": "pallas", "default": "xla"}
@@ -89,6 +94,11 @@ class SimConfig:
             compiles through Triton, elsewhere it runs in Pallas' interpreter, slowly). ``None``
             (the default) picks per platform, :data:`LIDAR_KERNEL_BY_PLATFORM`. Same ranges (it
             implies ``lidar_disjoint``; the chunk settings do not apply to it).
+        lidar_method: which cylinders each beam is tested against: ``"brute"`` (every cylinder of
+            the env, the settings above) or ``"lattice"`` (only those of the cells the beam crosses,
+            up to its first hit: every BARN cylinder sits in its own 0.15 m lattice cell,
+            :mod:`barn_nav.sim.lidar_lattice`; ``lidar_kernel`` picks XLA or Pallas for it too).
+            ``None`` (the default) picks per platform, :data:`LIDAR_METHOD_BY_PLATFORM`. Same ranges.
     """
 
     control_dt: float = 0.15
@@ -110,6 +120,7 @@ class SimConfig:
     lidar_skip_parked: bool = True
     lidar_disjoint: bool = True
     lidar_kernel: str | None = None
+    lidar_method: str | None = None
 
     def __post_init__(self):
         checks = {
@@ -128,6 +139,7 @@ class SimConfig:
             "lidar_chunk": self.lidar_chunk is None or (int(self.lidar_chunk) == self.lidar_chunk
                                                           and self.lidar_chunk >= 0),
             "lidar_kernel": self.lidar_kernel in (None, *LIDAR_KERNELS),
+            "lidar_method": self.lidar_method in (None, *LIDAR_METHODS),
         }
         for key, ok in checks.items():
             if not ok:
@@ -154,6 +166,12 @@ class SimConfig:
         if self.lidar_kernel is not None:
             return self.lidar_kernel
         return LIDAR_KERNEL_BY_PLATFORM.get(platform, LIDAR_KERNEL_BY_PLATFORM["default"])
+
+    def lidar_method_on(self, platform: str) -> str:
+        """``lidar_method`` resolved for a JAX platform (``"cpu"``, ``"gpu"``, ``"cuda"``, ...)."""
+        if self.lidar_method is not None:
+            return self.lidar_method
+        return LIDAR_METHOD_BY_PLATFORM.get(platform, LIDAR_METHOD_BY_PLATFORM["default"])
 
     def beam_angles(self) -> np.ndarray:
         """Beam directions in the laser frame, ``[num_beams]`` float64 rad, counter-clockwise."""

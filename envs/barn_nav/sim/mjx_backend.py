@@ -38,7 +38,7 @@ from mujoco import mjx
 from barn_nav import geometry as G
 from barn_nav import mjcf
 from barn_nav.maps.taskset import TaskError
-from barn_nav.sim import check_action, check_reset_args, check_state_keys, lidar, route, rules
+from barn_nav.sim import check_action, check_reset_args, check_state_keys, lidar, lidar_lattice, route, rules
 from barn_nav.sim.config import RewardConfig, SimConfig
 
 
@@ -132,11 +132,19 @@ class MjxSim:
         self.lidar_kernel = sim.lidar_kernel_on(platform)
         #: whether the Pallas kernel runs in Pallas' interpreter (off the GPU) rather than compiled
         self.lidar_kernel_interpreted = platform not in ("gpu", "cuda")
+        #: ``"brute"`` or ``"lattice"`` (``SimConfig.lidar_method`` resolved)
+        self.lidar_method = sim.lidar_method_on(platform)
         mj_model = _without_contacts(mj_model)
         self.model = mjx.put_model(mj_model, device=device)
         self.laser_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, mjcf.LASER_SITE)
         with jax.default_device(device) if device is not None else contextlib.nullcontext():
             self.scene = SceneConstants.from_model(mj_model, self.model, self.num_slots)
+            #: the lattice every cylinder of the scene sits on (fixed ones and every slot's cell)
+            self.lattice = lidar_lattice.Lattice.around(
+                np.concatenate([np.asarray(self.scene.fixed), np.asarray(self.scene.cells)]), G.CELL,
+                self.scene.radius)
+            #: ``[ny]`` int32 occupancy rows of the fixed cylinders
+            self.fixed_words = lidar_lattice.occupancy(self.lattice, self.scene.fixed[None])[0]
 
     # ----------------------------------------------------------------- geometry
     def slots_from_grids(self, grids):
@@ -182,17 +190,20 @@ class MjxSim:
 
     def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None,
              skip_parked: bool | None = None, disjoint: bool | None = None, shared_pose: bool = False,
-             kernel: str | None = None):
+             kernel: str | None = None, method: str | None = None):
         """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``.
 
-        ``kernel``, ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override the
-        ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's variants;
-        the last four apply to ``kernel="xla"``).
+        ``method``, ``kernel``, ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override
+        the ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's
+        variants; the last four apply to ``method="brute", kernel="xla"``).
         ``shared_pose``: every row is at ``pose[0]`` (a reset's start pose), so the fixed cylinders
         are cast from one row. Under ``jit`` that row is a constant, which XLA folds at compile time
         (cheap for one row, seconds for a batch of 16384).
         """
-        if (self.lidar_kernel if kernel is None else kernel) == "pallas":
+        kernel = self.lidar_kernel if kernel is None else kernel
+        if (self.lidar_method if method is None else method) == "lattice":
+            return self._scan_lattice(pose, obstacles, kernel)
+        if kernel == "pallas":
             return self._scan_kernel(pose, obstacles)
         sim = self.sim
         chunk = self.lidar_chunk if chunk is None else chunk
@@ -223,6 +234,17 @@ class MjxSim:
         counts = s.fixed.shape[0] + _occupied_slots(obstacles)
         return lidar.ray_circle_ranges_kernel(origin, yaw, centres, s.beam_angles, counts, s.radius, s.max_range,
                                               interpret=self.lidar_kernel_interpreted)
+
+    def _scan_lattice(self, pose, obstacles, kernel: str):
+        """:meth:`scan` by marching the lattice (:mod:`barn_nav.sim.lidar_lattice`), in Pallas or XLA."""
+        s = self.scene
+        origin, yaw = self.laser_pose(pose)
+        words = self.fixed_words[None] + lidar_lattice.occupancy(self.lattice, obstacles)  # parked slots drop out
+        args = dict(lattice=self.lattice, radius=s.radius, max_range=s.max_range)
+        if kernel == "pallas":
+            return lidar_lattice.lattice_ranges(origin, yaw, words, s.beam_angles,
+                                                interpret=self.lidar_kernel_interpreted, **args)
+        return lidar_lattice.lattice_ranges_xla(origin, yaw, words, s.beam_angles, **args)
 
     def collides(self, pose, obstacles):
         """Footprint overlap ``[N]`` bool at poses ``[N, 3]``."""
@@ -576,10 +598,12 @@ class MjxBackend:
         self.mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
         self.core = MjxSim(self.sim, self.reward, self.mj_model, device=self.jax_device)
         self._reset_rows = jax.jit(self.core.reset_rows)  # the bare row reset (benchmarks time it alone)
-        # the cache is donated (updated in place); the state is not: torch holds views of its arrays
-        self._reset_masked = jax.jit(self._packed_reset, static_argnames=("bucket",), donate_argnums=1)
+        # the state and the cache are donated, i.e. updated in place: a reset writes its rows alone instead
+        # of copying every array of the batch (the route fields are 56 KB per env). The outputs that torch
+        # views are arrays of their own (pack_outputs), never the state's
+        self._reset_masked = jax.jit(self._packed_reset, static_argnames=("bucket",), donate_argnums=(0, 1))
         self.bucket = reset_bucket(self.num_envs)
-        self._step = jax.jit(self._packed_step)
+        self._step = jax.jit(self._packed_step, donate_argnums=0)
         self._route_fields = jax.jit(self.core.route_fields)
         self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
         # committed to the device, like every later state and cache (so the first calls compile once)
@@ -615,10 +639,11 @@ class MjxBackend:
         """Compile the step and the reset now (the state and the cache's content are left unchanged)."""
         n = self.num_envs
         nobody = to_jax(torch.zeros(n, dtype=torch.bool, device=self.device))  # resets no env: same cache content
-        _, self.route_cache, out = self._reset_masked(self.state, self.route_cache, nobody,
+        self.state, self.route_cache, out = self._reset_masked(self.state, self.route_cache, nobody,
                                                       to_jax(self.grids.contiguous()), bucket=self.bucket)
         jax.block_until_ready(out)
-        jax.block_until_ready(self._step(self.state, to_jax(torch.zeros(n, 2, device=self.device))))
+        copy = jax.tree_util.tree_map(jnp.copy, self.state)  # the step donates (consumes) the state it is given
+        jax.block_until_ready(self._step(copy, to_jax(torch.zeros(n, 2, device=self.device))))
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
@@ -653,7 +678,7 @@ class MjxBackend:
             if tuple(value.shape) != tuple(current.shape):
                 raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
                                 f"expected {list(current.shape)}")
-            fields[key] = jnp.asarray(to_jax(value.clone()), dtype=current.dtype)
+            fields[key] = jnp.array(to_jax(value.contiguous()), dtype=current.dtype, copy=True)  # JAX's own (donated)
         grids = state["grids"].to(self.device, torch.bool).clone()
         if tuple(grids.shape) != tuple(self.grids.shape):
             raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "

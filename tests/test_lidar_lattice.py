@@ -1,0 +1,159 @@
+"""The lattice-marching lidar (XLA, and its Pallas kernel in Pallas' interpreter) against the exact ranges."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from barn_nav import geometry as G
+from barn_nav import mjcf
+from barn_nav.maps import TaskError
+from barn_nav.maps.dataset import default_taskset
+from barn_nav.sim import lidar
+from barn_nav.sim.config import LIDAR_METHOD_BY_PLATFORM, SimConfig
+from barn_nav.sim.lidar_lattice import Lattice, lattice_ranges, lattice_ranges_xla, occupancy
+from barn_nav.sim.mjx_backend import MjxBackend
+from test_backends import N, assert_parity, hand_made_tasks, run_both, straight_then_random
+
+SCENE = Lattice(x0=-4.5, y0=0.0, cell=0.15, nx=30, ny=64)
+R, MAX_RANGE = G.CYLINDER_RADIUS, 10.0
+
+
+def f32(a):
+    return jnp.asarray(a, jnp.float32)
+
+
+def scene_centres(grids):
+    """Fixed + slot centres ``[N, 156 + 340, 2]`` of tasks, as the mjx backend holds them."""
+    fixed = mjcf.slot_scene_fixed()
+    slots = mjcf.slot_positions(grids, 340)
+    return np.concatenate([np.broadcast_to(fixed, (len(grids), *fixed.shape)), slots], axis=1)
+
+
+def lasers(n, seed):
+    """Laser poses across the corridor, the field and around it; some on special spots."""
+    rng = np.random.default_rng(seed)
+    origin = np.stack([rng.uniform(-5.0, 0.5, n), rng.uniform(-0.5, 14.0, n)], axis=-1)
+    origin[1] = (-2.25, 3.12)  # the start: on a column line of the lattice
+    origin[2] = (-5.5, 12.0)  # outside the lattice, beams pointing away and across it
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    yaw[2] = -1.1  # facing the field
+    return origin, yaw
+
+
+def grazing(origin, yaw, angle, centres, tol=1e-5):
+    """Whether the beam passes within ``tol`` of tangent to some cylinder (float32 may then disagree)."""
+    heading = yaw + angle
+    rel = centres - origin
+    perp = rel[:, 0] * np.sin(heading) - rel[:, 1] * np.cos(heading)
+    return bool((np.abs(np.abs(perp) - R) < tol).any())
+
+
+def test_the_slot_scene_lattice_and_bad_lattices():
+    centres = np.concatenate([mjcf.slot_scene_fixed(), mjcf.interior_cell_centres()])
+    assert Lattice.around(centres, G.CELL, R) == SCENE
+    with pytest.raises(ValueError, match="off the"):
+        Lattice.around(np.concatenate([centres, [[-2.0, 3.0]]]), G.CELL, R)
+    with pytest.raises(ValueError, match="does not fit"):
+        Lattice.around(centres, G.CELL, 0.1)
+    with pytest.raises(ValueError, match="at most 31"):
+        Lattice.around([[0.075, 0.075], [0.075 + 0.15 * 31, 0.075]], G.CELL, R)
+
+
+def test_occupancy_sets_one_bit_per_counted_cell_in_the_lattice():
+    grids = default_taskset().grids[:3]
+    centres = f32(scene_centres(grids))
+    words = np.asarray(occupancy(SCENE, centres)).view(np.uint32)
+    bits = np.unpackbits(words.view(np.uint8), bitorder="little").reshape(3, 64, 32)
+    assert (bits[:, :, 30:] == 0).all()
+    # the field rows of the lattice are the tasks' grids: column i (x) of row 34 + c (y) is grid[i, c]
+    np.testing.assert_array_equal(bits[:, 34:, :30], grids.transpose(0, 2, 1))
+    assert bits.sum() == 3 * 156 + grids[:, mjcf.INTERIOR_ROWS].sum()  # parked slots left out
+    counted = jnp.arange(centres.shape[1])[None] < 156
+    assert np.unpackbits(np.asarray(occupancy(SCENE, centres, counted)).view(np.uint8)).sum() == 3 * 156
+
+
+def test_the_march_gives_the_exact_ranges_but_at_tangents():
+    grids = default_taskset().grids[:48]
+    centres = scene_centres(grids)
+    origin, yaw = lasers(len(grids), 0)
+    origin[0] = centres[0, 200] + (0.02, -0.03)  # inside a cylinder: its far wall on every beam
+    angles = np.linspace(-3 * np.pi / 4, 3 * np.pi / 4, 301)
+    exact = lidar.ray_circle_ranges_np(origin, yaw, centres, angles, R, MAX_RANGE)
+    words = occupancy(SCENE, f32(centres))
+    got = np.asarray(lattice_ranges_xla(f32(origin), f32(yaw), words, f32(angles), lattice=SCENE, radius=R,
+                                        max_range=MAX_RANGE))
+    off = np.abs(got - exact) > 1e-4
+    for i, j in np.argwhere(off):
+        assert grazing(origin[i], yaw[i], angles[j], centres[i]), (i, j, got[i, j], exact[i, j])
+    assert off.sum() <= 3
+    assert (exact[0] < 2 * R + 1e-6).all()
+    assert (exact[2] < MAX_RANGE).any() and (exact[2] == MAX_RANGE).any()
+    assert 0.3 < (exact < MAX_RANGE).mean() < 0.95
+    # a short range caps beams in the middle of the lattice
+    short = np.asarray(lattice_ranges_xla(f32(origin), f32(yaw), words, f32(angles), lattice=SCENE, radius=R,
+                                          max_range=1.0))
+    np.testing.assert_allclose(short, np.minimum(got, 1.0), atol=1e-6)
+
+
+def test_the_kernel_equals_the_xla_march():
+    """Pallas' interpreter; 37 envs and 75 beams: partial blocks of both."""
+    grids = default_taskset().grids[:37]
+    centres = scene_centres(grids)
+    origin, yaw = lasers(len(grids), 1)
+    angles = f32(np.linspace(-2.3, 2.3, 75))
+    args = (f32(origin), f32(yaw), occupancy(SCENE, f32(centres)), angles)
+    want = lattice_ranges_xla(*args, lattice=SCENE, radius=R, max_range=MAX_RANGE)
+    for block in ((1, 32), (2, 64)):
+        got = lattice_ranges(*args, lattice=SCENE, radius=R, max_range=MAX_RANGE, interpret=True,
+                             block_envs=block[0], block_beams=block[1], cells_per_check=3)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=2e-6, rtol=0)  # fused differently
+
+
+def test_the_kernel_lowers_to_one_triton_call_for_cuda():
+    from jax import export
+
+    def scan(origin, yaw, words, angles):
+        return lattice_ranges(origin, yaw, words, angles, lattice=SCENE, radius=R, max_range=MAX_RANGE)
+
+    shapes = [jax.ShapeDtypeStruct(s, d) for s, d in
+              (((64, 2), jnp.float32), ((64,), jnp.float32), ((64, 64), jnp.int32), ((720,), jnp.float32))]
+    triton = export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")
+    module = export.export(jax.jit(scan), platforms=["cuda"], disabled_checks=[triton])(*shapes).mlir_module()
+    assert module.count("xla.gpu.triton") == 1
+
+
+def test_the_lidar_method_default_per_platform_and_bad_values():
+    assert SimConfig().lidar_method_on("cuda") == SimConfig().lidar_method_on("gpu") == "lattice"
+    assert SimConfig().lidar_method_on("cpu") == LIDAR_METHOD_BY_PLATFORM["default"] == "brute"
+    assert SimConfig(lidar_method="lattice").lidar_method_on("cpu") == "lattice"
+    with pytest.raises(TaskError, match="lidar_method"):
+        SimConfig(lidar_method="grid")
+
+
+def test_mjx_backend_marching_the_lattice_keeps_parity_with_mujoco():
+    """The parity test of ``test_backends`` (poses, lidar, flags against the MuJoCo C engine) with the march."""
+    from barn_nav.sim.mujoco_backend import MujocoBackend
+
+    jx = MjxBackend(N, sim=SimConfig(lidar_method="lattice"), device="cpu")
+    assert jx.core.lidar_method == "lattice" and jx.core.lidar_kernel == "xla"
+    grids = hand_made_tasks()
+    outs = run_both((jx, MujocoBackend(N)), grids, straight_then_random(0))
+    assert_parity(outs, grids)
+    assert (outs[-1][0]["lidar"] < 10.0).any()
+
+
+def test_mjx_backend_lattice_kernel_reads_what_the_xla_march_reads():
+    grids = torch.as_tensor(np.concatenate([default_taskset().grids[:3], G.open_field()[None]]))
+    actions = torch.as_tensor(np.random.default_rng(3).uniform((-0.5, -2.0), (2.0, 2.0), (6, 4, 2)),
+                              dtype=torch.float32)
+    runs = {}
+    for kernel in ("xla", "pallas"):
+        backend = MjxBackend(4, sim=SimConfig(lidar_method="lattice", lidar_kernel=kernel), device="cpu")
+        runs[kernel] = [backend.reset(torch.ones(4, dtype=torch.bool), grids)] + [backend.step(a) for a in actions]
+    for a, b in zip(runs["xla"], runs["pallas"]):
+        for key in a:
+            torch.testing.assert_close(b[key], a[key], atol=0, rtol=0)
