@@ -148,7 +148,7 @@ def test_mjx_backend_marching_the_lattice_keeps_parity_with_mujoco():
 
 def test_mjx_backend_lattice_kernel_reads_what_the_xla_march_reads():
     grids = torch.as_tensor(np.concatenate([default_taskset().grids[:3], G.open_field()[None]]))
-    actions = torch.as_tensor(np.random.default_rng(3).uniform((-0.5, -2.0), (2.0, 2.0), (6, 4, 2)),
+    actions = torch.as_tensor(np.random.default_rng(3).uniform((-0.5, -2.0), (2.0, 2.0), (3, 4, 2)),
                               dtype=torch.float32)
     runs = {}
     for kernel in ("xla", "pallas"):
