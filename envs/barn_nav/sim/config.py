@@ -97,8 +97,10 @@ class SimConfig:
         lidar_method: which cylinders each beam is tested against: ``"brute"`` (every cylinder of
             the env, the settings above) or ``"lattice"`` (only those of the cells the beam crosses,
             up to its first hit: every BARN cylinder sits in its own 0.15 m lattice cell,
-            :mod:`barn_nav.sim.lidar_lattice`; ``lidar_kernel`` picks XLA or Pallas for it too).
-            ``None`` (the default) picks per platform, :data:`LIDAR_METHOD_BY_PLATFORM`. Same ranges.
+            :mod:`barn_nav.sim.lidar_lattice`; ``lidar_kernel`` picks XLA or Pallas for it too, and
+            its XLA form, one batch-wide ``while`` loop, is slow on a GPU). ``None`` (the default)
+            picks per platform, :data:`LIDAR_METHOD_BY_PLATFORM`. Same ranges up to float32 rounding
+            at tangents.
     """
 
     control_dt: float = 0.15
