@@ -231,7 +231,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     from tensordict import TensorDict
 
     from barn_nav.env import BarnNavEnv
-    from barn_nav.sim.config import SimConfig
+    from barn_nav.sim.config import LIDAR_KERNELS, LIDAR_METHODS, SimConfig
 
     torch.manual_seed(seed)
     env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
@@ -284,8 +284,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
               lambda: collides(state.pose, state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
         if lidar_variants:
-            for method in ("brute", "lattice"):  # each by the other kernel than the env's (compiled ones only)
-                for kernel in ("xla", "pallas"):
+            for method in LIDAR_METHODS:  # every method x kernel but the env's own (Pallas compiled only)
+                for kernel in LIDAR_KERNELS:
                     if (method, kernel) == (core.lidar_method, core.lidar_kernel) or (
                             kernel == "pallas" and core.lidar_kernel_interpreted):
                         continue

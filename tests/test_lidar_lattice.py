@@ -63,7 +63,7 @@ def test_the_slot_scene_lattice_and_bad_lattices():
         Lattice.around([[0.075, 0.075], [0.075 + 0.15 * 31, 0.075]], G.CELL, R)
 
 
-def test_occupancy_sets_one_bit_per_counted_cell_in_the_lattice():
+def test_occupancy_sets_one_bit_per_cylinder_in_the_lattice():
     grids = default_taskset().grids[:3]
     centres = f32(scene_centres(grids))
     words = np.asarray(occupancy(SCENE, centres)).view(np.uint32)
@@ -72,8 +72,6 @@ def test_occupancy_sets_one_bit_per_counted_cell_in_the_lattice():
     # the field rows of the lattice are the tasks' grids: column i (x) of row 34 + c (y) is grid[i, c]
     np.testing.assert_array_equal(bits[:, 34:, :30], grids.transpose(0, 2, 1))
     assert bits.sum() == 3 * 156 + grids[:, mjcf.INTERIOR_ROWS].sum()  # parked slots left out
-    counted = jnp.arange(centres.shape[1])[None] < 156
-    assert np.unpackbits(np.asarray(occupancy(SCENE, centres, counted)).view(np.uint8)).sum() == 3 * 156
 
 
 def test_the_march_gives_the_exact_ranges_but_at_tangents():

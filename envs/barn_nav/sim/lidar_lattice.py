@@ -80,16 +80,14 @@ class Lattice(NamedTuple):
         return jnp.where(outside, 0, ix), jnp.where(outside, self.ny, iy)
 
 
-def occupancy(lattice: Lattice, centres, counted=None):
+def occupancy(lattice: Lattice, centres):
     """Row bitmasks ``[N, ny]`` int32 of cylinder centres ``[N, K, 2]`` (m): bit ``i`` of row ``j`` is cell ``(i, j)``.
 
-    Centres outside the lattice (e.g. parked slots) and, with ``counted [N, K]`` bool, the ones
-    not counted are left out. Centres must lie in distinct cells (the bits are summed).
+    Centres outside the lattice (e.g. parked slots) are left out. Centres must lie in distinct
+    cells (the bits are summed).
     """
     n = centres.shape[0]
     ix, iy = lattice.cells(centres)
-    if counted is not None:
-        iy = jnp.where(counted, iy, lattice.ny)
     bits = jnp.left_shift(jnp.int32(1), ix)
     rows = jnp.broadcast_to(jnp.arange(n)[:, None], iy.shape)
     return jnp.zeros((n, lattice.ny), jnp.int32).at[rows, iy].add(bits, mode="drop")
