@@ -67,6 +67,8 @@ class BenchResult:
             (``None``: all in one call, and for the env).
         warmup_steps: untimed control steps between the compiling call and the timed ones.
         substeps: ``mjx.step`` calls per control step of the reference (``None`` for the env).
+        check_actions: whether the env checked every action against its spec (one host read per
+            step; ``None`` for the reference).
     """
 
     name: str
@@ -83,6 +85,7 @@ class BenchResult:
     batch: int | None = None
     warmup_steps: int = 0
     substeps: int | None = None
+    check_actions: bool | None = None
 
 
 def _jax_peak_mb() -> float | None:
@@ -137,7 +140,8 @@ def random_actions(env):
 
 
 def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, device=None, seed: int = 0,
-              tasks=None, sim: dict | None = None, warmup_steps: int = WARMUP_STEPS) -> BenchResult:
+              tasks=None, sim: dict | None = None, warmup_steps: int = WARMUP_STEPS,
+              check_actions: bool = True) -> BenchResult:
     """Time ``BarnNavEnv.step_and_maybe_reset`` with random on-device actions.
 
     Args:
@@ -149,6 +153,7 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
         tasks: the env's task pool (``None``: default train split).
         sim: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults.
         warmup_steps: untimed steps after the compiling one.
+        check_actions: the env's ``check_actions`` (its one host read per step).
     """
     import torch
 
@@ -158,7 +163,7 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
     torch.manual_seed(seed)
     t0 = time.perf_counter()
     env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
-                     sim=SimConfig.from_dict(sim))
+                     sim=SimConfig.from_dict(sim), check_actions=check_actions)
     dev = env.device
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
@@ -186,7 +191,8 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
     run(warmup_steps)
     run_s = run(steps)
     return BenchResult("env", backend, str(dev), num_envs, steps, setup_s, compile_s, run_s,
-                       num_envs * steps / run_s, _torch_peak_mb(dev), _jax_peak_mb(), warmup_steps=warmup_steps)
+                       num_envs * steps / run_s, _torch_peak_mb(dev), _jax_peak_mb(), warmup_steps=warmup_steps,
+                       check_actions=check_actions)
 
 
 @dataclasses.dataclass
@@ -212,7 +218,8 @@ LIDAR_VARIANTS: tuple[tuple[int, bool, bool, bool], ...] = (
 
 
 def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, device=None, seed: int = 0,
-                    tasks=None, lidar_variants: bool = False, sim: dict | None = None) -> list[PartTiming]:
+                    tasks=None, lidar_variants: bool = False, sim: dict | None = None,
+                    check_actions: bool = True) -> list[PartTiming]:
     """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
 
     Each part is called once untimed, then ``reps`` times between device syncs. For every
@@ -225,7 +232,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     ``lidar_variants`` (``mjx``) adds the lidar scan by each ``SimConfig.lidar_method`` and
     ``lidar_kernel`` that is not the env's (Pallas kernels on a GPU only), and under every XLA
     layout of :data:`LIDAR_VARIANTS` (``SimConfig.lidar_*``) of the brute-force method.
-    ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults.
+    ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults;
+    ``check_actions``: the env's.
     """
     import torch
     from tensordict import TensorDict
@@ -235,7 +243,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
 
     torch.manual_seed(seed)
     env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
-                     sim=SimConfig.from_dict(sim))
+                     sim=SimConfig.from_dict(sim), check_actions=check_actions)
     dev, sim = env.device, env.sim_backend
     td = env.reset()
     if hasattr(sim, "warmup"):
@@ -266,6 +274,10 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     timed("env.step_and_maybe_reset", full_step)
     timed("env.step (no reset)", lambda: env.step(td.clone(False).set("action", action)))
     timed("backend.step", lambda: sim.step(action))
+    pooled = getattr(sim, "pool", None) is not None  # the env's step_and_maybe_reset is one fused call
+    if pooled:
+        rows = torch.randint(len(env.tasks), (num_envs,), device=dev)
+        timed("backend.step_and_reset (fused)", lambda: sim.step_and_reset(action, rows))
     if backend == "mjx":
         import jax
 
@@ -273,7 +285,10 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
 
         jax_action = mjx_mod.to_jax(action.contiguous())
         step = jax.jit(sim._packed_step)  # not donating its state (the backend's step does)
-        timed("jitted JAX step", lambda: step(sim.state, jax_action))
+        timed("jitted JAX step", lambda: step(sim.state, sim.pool, jax_action))
+        if pooled:
+            fused, jax_rows = jax.jit(sim._packed_step_and_reset), mjx_mod.to_jax(rows.int())
+            timed("jitted JAX step + restarts on pool tasks", lambda: fused(sim.state, sim.pool, jax_action, jax_rows))
         core, state = sim.core, sim.state
         scan, collides = jax.jit(core.scan), jax.jit(core.collides)
         distance = jax.jit(core.route_distance)
@@ -282,7 +297,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
               lambda: scan(state.pose, state.obstacles))
         timed(f"  footprint collision (1 of {core.sim.substeps} per step)",
               lambda: collides(state.pose, state.obstacles))
-        timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose))
+        timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose, sim.pool))
         if lidar_variants:
             for method in LIDAR_METHODS:  # every method x kernel but the env's own (Pallas compiled only)
                 for kernel in LIDAR_KERNELS:
@@ -560,6 +575,8 @@ def format_table(results: list[BenchResult]) -> str:
             name += f", {r.substeps} substep{'s' if r.substeps > 1 else ''}"
         if r.batch is not None:
             name += f" ({math.ceil(r.num_envs / r.batch)} x {r.batch})"
+        if r.check_actions is False:
+            name += ", no action check"
         rows.append([name, r.backend, r.device, str(r.num_envs), str(r.steps), rate, f"{r.compile_s:.2f}",
                      f"{r.setup_s:.2f}", mb(r.peak_torch_mb), mb(r.peak_jax_mb), ratio])
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]

@@ -316,3 +316,36 @@ def test_bad_input(backends):
         make_backend("bullet", 2)
     with pytest.raises(TaskError, match="CPU only"):
         MujocoBackend(1, device="meta")
+
+
+def test_mjx_task_pool_errors_and_reload():
+    """``step_and_reset`` needs a loaded pool and int rows; reloading the pool keeps every env's task."""
+    backend = MjxBackend(N, device="cpu")
+    tasks = hand_made_tasks()
+    backend.reset(torch.ones(N, dtype=torch.bool), tasks)
+    actions = straight_then_random(4)
+    rows = torch.arange(N).flip(0)
+    with pytest.raises(TaskError, match="no task pool; call load_pool first"):
+        backend.step_and_reset(actions[0], rows)
+    crowded = tasks.clone()
+    crowded[2, 1:29] = True
+    with pytest.raises(TaskError, match="task 2 has 840 occupied interior cells"):
+        backend.load_pool(crowded)
+    backend.load_pool(tasks)
+    with pytest.raises(TaskError, match=r"rows must be an int tensor of shape \[4\]"):
+        backend.step_and_reset(actions[0], rows.float())
+    for action in actions[:25]:
+        stepped, restarted = backend.step_and_reset(action, rows)
+    on_pool = np.asarray(backend.state.pool_row) >= 0
+    assert on_pool.any() and not on_pool.all()  # the envs driving straight crashed or arrived and restarted
+    grids = backend.grids
+    assert torch.equal(grids[torch.as_tensor(on_pool)], tasks[rows][torch.as_tensor(on_pool)])
+    saved = jax.tree_util.tree_map(jnp.copy, backend.state)
+    expected = [backend.step(action) for action in actions[25:35]]
+    backend.state = saved
+    backend.load_pool(tasks[[1]])  # the envs on the old pool's tasks get their own copies
+    assert (np.asarray(backend.state.pool_row) == -1).all() and torch.equal(backend.grids, grids)
+    for action, want in zip(actions[25:35], expected):
+        got = backend.step(action)
+        for key in want:
+            torch.testing.assert_close(got[key], want[key], rtol=1e-6, atol=1e-5)

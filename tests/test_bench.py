@@ -16,6 +16,10 @@ def test_bench_env_reports_positive_throughput(capsys):
     (result,) = json.loads(capsys.readouterr().out)
     assert result["name"] == "env" and result["backend"] == "mujoco" and result["num_envs"] == 2
     assert result["steps"] == 3 and result["steps_per_s"] > 0 and result["run_s"] > 0
+    assert result["check_actions"] is True
+    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "3", "--no-reference",
+                 "--no-action-check"]) == 0
+    assert "env, no action check" in capsys.readouterr().out
 
 
 def test_random_actions_fill_the_action_spec_without_reading_the_device(host_reads):

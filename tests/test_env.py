@@ -312,3 +312,59 @@ def test_constructor_errors():
         BarnNavEnv(0, backend="mujoco", tasks=POOL)
     with pytest.raises(ValueError, match="CPU"):
         BarnNavEnv(1, backend="mujoco", device="cuda", tasks=POOL)
+
+
+def test_fused_step_and_reset_matches_the_unfused_path(host_reads):
+    """A GPU env's ``step_and_maybe_reset`` as one backend call (mjx) gives the unfused path's results.
+
+    Four tasks in the pool and a short time limit, so that envs finish by collision and time
+    limit at different steps and restart on drawn tasks; the fused run reads only the action
+    check on the host, and a checkpoint it takes resumes identically.
+    """
+    sim = SimConfig(time_limit_s=3.0)
+    n, steps = 6, 40
+    env = BarnNavEnv(num_envs=n, backend="mjx", device="cpu", tasks=POOL, seed=3, sim=sim)
+    env.host_reads = False  # as on a GPU
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    actions = low + (high - low) * torch.rand(steps, n, 2, generator=torch.Generator().manual_seed(1))
+    actions[:, : n // 2] = torch.tensor([high[0, 0], 0.0])  # half the envs drive straight ahead: they crash
+    runs = {}
+    for fused in (False, True):
+        env.fused_step_and_reset = fused
+        env.set_seed(3)
+        td, out, reads = env.reset(), [], 0
+        for t in range(steps):
+            if t == steps // 2:
+                state, saved_td = env.get_sim_state(), td.clone()
+            td["action"] = actions[t].clone()
+            with host_reads() as counter:
+                step, td = env.step_and_maybe_reset(td)
+            reads += counter.count
+            out.append((step.clone(), td.clone(), env.current_task_index.clone(), env.current_tasks))
+        runs[fused] = out, reads, state, saved_td
+    (unfused, _, _, _), (fused, fused_reads, state, saved_td) = runs[False], runs[True]
+    done = torch.stack([s["next", "done"].reshape(-1) for s, *_ in fused])
+    assert (done.any(1) & ~done.all(1)).sum() >= 3  # restarts of some envs, at several steps
+    assert torch.stack([s["next", "collision"].reshape(-1) for s, *_ in fused]).any()
+    assert torch.stack([s["next", "truncated"].reshape(-1) for s, *_ in fused]).any()
+    assert len({int(i) for *_, index, _ in fused for i in index}) > 1  # restarts on several pool tasks
+    for (a_step, a_next, a_index, a_tasks), (b_step, b_next, b_index, b_tasks) in zip(unfused, fused):
+        assert_same(a_step, b_step)
+        assert_same(a_next, b_next)
+        assert torch.equal(a_index, b_index) and torch.equal(a_tasks, b_tasks)
+        assert torch.equal(b_tasks[b_index >= 0], torch.as_tensor(POOL)[b_index[b_index >= 0]])
+    assert fused_reads == steps  # the action check, nothing else
+    env.set_sim_state(state)  # taken by the fused run: every env now on its own copy of its task
+    td = saved_td
+    for t in range(steps // 2, steps):
+        td["action"] = actions[t].clone()
+        step, td = env.step_and_maybe_reset(td)
+        assert_same(step, fused[t][0])
+        assert_same(td, fused[t][1])
+
+
+def assert_same(a: TensorDict, b: TensorDict) -> None:
+    """Same keys, same values; floats up to the rounding of two compiled graphs (route distances ~10 m)."""
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in a.keys(True, True):
+        torch.testing.assert_close(a[key], b[key], rtol=1e-6, atol=1e-5, msg=lambda m, key=key: f"{key}: {m}")

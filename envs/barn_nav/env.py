@@ -131,9 +131,12 @@ class BarnNavEnv(EnvBase):
             percent of GPU throughput once a policy is known to be bounded).
 
     Attributes:
-        current_tasks: ``[N, 30, 30]`` bool, each env's task.
         current_task_index: ``[N]`` int64, each env's index into the task pool,
             ``-1`` when its task was given in the reset tensordict.
+        host_reads: whether resets read on the host which envs are done (TorchRL's way; on by
+            default on the CPU, off on a GPU: see :meth:`maybe_reset`).
+        fused_step_and_reset: whether :meth:`step_and_maybe_reset` is one backend call when the
+            backend has one (``mjx``) and :attr:`host_reads` is off (see there).
     """
 
     batch_locked = True
@@ -167,6 +170,7 @@ class BarnNavEnv(EnvBase):
         #: rows are reset (free on the CPU; on a GPU each read waits for the queued work, so a
         #: GPU env does without: see :meth:`maybe_reset` and :meth:`_reset_proc_data`)
         self.host_reads = device.type == "cpu"
+        self.fused_step_and_reset = True
         self.tasks = task_tensor(tasks).to(device)
         # checked once here, so resets that draw from the pool need no check (no host sync)
         check_slot_tasks(torch.ones(len(self.tasks), dtype=torch.bool, device=device), self.tasks,
@@ -174,7 +178,6 @@ class BarnNavEnv(EnvBase):
         self._rng = torch.Generator(device=device)
         self._rng.manual_seed(int(seed))
         self._backend = _make_backend(backend, num_envs, self.sim, self.reward_config, device, int(seed))
-        self.current_tasks = torch.zeros(num_envs, GRID_SIZE, GRID_SIZE, dtype=torch.bool, device=device)
         self.current_task_index = torch.full((num_envs,), -1, dtype=torch.int64, device=device)
         self._make_specs()
 
@@ -210,6 +213,11 @@ class BarnNavEnv(EnvBase):
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n,), device=dev)
 
     @property
+    def current_tasks(self) -> torch.Tensor:
+        """``[N, 30, 30]`` bool, each env's task (a new tensor)."""
+        return self._backend.grids.to(self.device, copy=True)
+
+    @property
     def sim_backend(self):
         """The simulation backend (``MjxBackend`` or ``MujocoBackend``) behind this env."""
         return self._backend
@@ -240,10 +248,9 @@ class BarnNavEnv(EnvBase):
                 raise_slot_misfit(has_task, given, self.sim.max_interior_obstacles, source="reset 'task'")
             new_tasks = torch.where(has_task[:, None, None], given, new_tasks)
             new_index = torch.where(has_task, torch.full_like(draw, -1), draw)
-        self.current_tasks = torch.where(mask[:, None, None], new_tasks, self.current_tasks)
         self.current_task_index = torch.where(mask, new_index, self.current_task_index)
 
-        out = self._backend.reset(mask, self.current_tasks, check_tasks=False)
+        out = self._backend.reset(mask, new_tasks, check_tasks=False)  # reads the rows in mask only
         td = self._observation(out)
         false = torch.zeros(n, 1, dtype=torch.bool, device=dev)
         td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
@@ -256,6 +263,46 @@ class BarnNavEnv(EnvBase):
         construction, so the check cannot fail, and it reads each of them on the host: three
         device syncs per reset on a GPU, that is, per step of ``step_and_maybe_reset``.
         """
+
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """Step, then reset the envs that are done: TorchRL's ``step_and_maybe_reset``.
+
+        With :attr:`fused_step_and_reset` on a backend that has it (``mjx``) and without
+        :attr:`host_reads` (a GPU env), the step and the restarts of the finished envs on tasks
+        drawn from the pool are one jitted backend call with nothing read on the host (the
+        action check aside), and the two tensordicts are built straight from its outputs: the same
+        result as the unfused path (``step``, ``step_mdp``, :meth:`maybe_reset`), tested. The draws
+        are the same too: one per env per call from the env's generator, used where an env
+        finished. Inputs with a ``"next"`` entry or partial steps (``"_step"``) take the unfused path.
+        """
+        if not (self.fused_step_and_reset and not self.host_reads and hasattr(self._backend, "step_and_reset")
+                and "next" not in tensordict.keys() and "_step" not in tensordict.keys()):
+            return super().step_and_maybe_reset(tensordict)
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        self._assert_tensordict_shape(tensordict)
+        n = self.num_envs
+        action = tensordict.get("action")
+        if self.check_actions:
+            self._check_action(action)
+        rows = torch.randint(len(self.tasks), (n,), generator=self._rng, device=self.device)
+        if self._backend.pool is None:
+            self._backend.load_pool(self.tasks, check_tasks=False)  # checked by __init__
+        stepped, restarted = self._backend.step_and_reset(action, rows)
+        next_td = self._step_proc_data(self._step_output(stepped))
+        tensordict.set("next", next_td)
+        done = next_td.get("done")
+        self.current_task_index = torch.where(done.reshape(n), rows, self.current_task_index)
+        # step_mdp + the reset's merge: what was not an output (the action ...) is zeroed where an env
+        # restarted; the observation is the restarted one (the stepped one elsewhere); no env is done
+        carried = tensordict.exclude("next", *next_td.keys(True, True))
+        for key in carried.keys(True, True):
+            value = carried.get(key)
+            carried.set(key, value.masked_fill(done.reshape(n, *[1] * (value.ndim - 1)), 0))
+        tensordict_ = self._observation(restarted)
+        false = torch.zeros(3, n, 1, dtype=torch.bool, device=self.device)
+        tensordict_.update({"done": false[0], "terminated": false[1], "truncated": false[2]})
+        return tensordict, tensordict_.update(carried)
 
     def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Reset the envs that are done (the ``step_and_maybe_reset`` half after ``step_mdp``).
@@ -313,7 +360,10 @@ class BarnNavEnv(EnvBase):
         action = tensordict.get("action")
         if self.check_actions:
             self._check_action(action)
-        out = self._backend.step(action)
+        return self._step_output(self._backend.step(action))
+
+    def _step_output(self, out: dict[str, torch.Tensor]) -> TensorDict:
+        """The ``"next"`` tensordict of a backend step's outputs: observation, outcomes, reward, done flags."""
         td = self._observation(out)
         terminated = out["terminated"].reshape(self.num_envs, 1).bool()
         truncated = out["truncated"].reshape(self.num_envs, 1).bool()
@@ -369,7 +419,6 @@ class BarnNavEnv(EnvBase):
             raise ValueError(
                 f"sim state is for {tasks.shape[0]} envs, this env has {self.num_envs}"
             )
-        self._backend.set_state(state["backend"])
+        self._backend.set_state(state["backend"])  # holds the tasks (``current_tasks``)
         self._rng.set_state(state["rng"])
-        self.current_tasks = tasks.to(self.device, torch.bool).clone()
         self.current_task_index = state["current_task_index"].to(self.device, torch.int64).clone()

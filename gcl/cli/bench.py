@@ -39,6 +39,9 @@ def _add_env_arguments(parser: argparse.ArgumentParser, sizes: bool = False) -> 
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
                         help="a SimConfig setting of the env (repeatable), e.g. --sim lidar_chunk=0")
+    parser.add_argument("--action-check", action=argparse.BooleanOptionalAction, default=True,
+                        help="the env checks every action against its spec (BarnNavEnv's check_actions: one "
+                             "host read per step)")
 
 
 #: worlds per jitted call of the naive reference: 4096 x 5.6 MiB fits an 80 GB H100 beside the env
@@ -133,7 +136,7 @@ def _bench_env(args) -> int:
     for num_envs in args.num_envs:
         common = dict(num_envs=num_envs, seed=args.seed, tasks=tasks)
         results.append(run_isolated("env", backend=args.backend, device=args.device, steps=args.steps, sim=sim,
-                                    warmup_steps=args.warmup_steps, **common))
+                                    warmup_steps=args.warmup_steps, check_actions=args.action_check, **common))
         if args.reference and (args.reference_max_envs is None or num_envs <= args.reference_max_envs):
             for substeps in args.reference_substeps:
                 try:
@@ -163,7 +166,8 @@ def _bench_parts(args) -> int:
         raise UserError(f"--num-envs and --reps must be at least 1 (got {args.num_envs}, {args.reps})")
     parts = run_isolated("parts", backend=args.backend, num_envs=args.num_envs, reps=args.reps,
                          device=args.device, seed=args.seed, tasks=_load_tasks(args.tasks),
-                         lidar_variants=args.lidar_variants, sim=_sim_settings(args.sim))
+                         lidar_variants=args.lidar_variants, sim=_sim_settings(args.sim),
+                         check_actions=args.action_check)
     if args.json:
         print(json.dumps([dataclasses.asdict(p) for p in parts], indent=2))
     else:

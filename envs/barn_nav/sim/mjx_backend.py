@@ -55,6 +55,21 @@ class SimState(NamedTuple):
     collision: jax.Array  #: [N] bool, last step collided
     lidar: jax.Array  #: [N, B] ranges at the current pose (m)
     route_field: jax.Array  #: [N, H, W] route distance to the goal (m), or [N, 1, 1] zeros when unused
+    pool_row: jax.Array  #: [N] int32 the env's task as a row of the :class:`TaskPool`; -1: its own (``route_field``)
+
+
+class TaskPool(NamedTuple):
+    """``P`` tasks prepared once, so that restarting an env on one is a row lookup (a pytree on the device).
+
+    Everything a reset writes that depends on the task alone: its slot layout, the lidar at the
+    start pose and its route field. :meth:`MjxSim.reset_from_pool` restarts envs on rows of it
+    without computing anything, so a reset costs the same whatever the number of rows.
+    """
+
+    grids: jax.Array  #: [P, 30, 30] bool the tasks
+    obstacles: jax.Array  #: [P, K, 2] their slot cylinder centres (m)
+    lidar: jax.Array  #: [P, B] ranges at the start pose (m)
+    route_field: jax.Array  #: [P, H, W] their route fields (m), or [P, 1, 1] zeros when unused
 
 
 class SceneConstants(NamedTuple):
@@ -170,11 +185,25 @@ class MjxSim:
             return jnp.zeros((grids.shape[0], 1, 1), jnp.float32)
         return route.route_field(grids, jnp)
 
-    def route_distance(self, state: SimState, pose):
-        """Route distance to the goal ``[N]`` (m) at poses ``[N, 3]`` (zeros if unused)."""
+    def route_distance(self, state: SimState, pose, pool: TaskPool | None = None):
+        """Route distance to the goal ``[N]`` (m) at poses ``[N, 3]`` (zeros if unused).
+
+        Envs on a ``pool`` task (``state.pool_row >= 0``) read the pool's field, the others their own.
+        """
         if not self.uses_route:
             return jnp.zeros(pose.shape[0], jnp.float32)
-        return route.route_distance(state.route_field, pose[:, :2], jnp)
+        own = route.route_distance(state.route_field, pose[:, :2], jnp)
+        if pool is None:
+            return own
+        pooled = route.route_distance(pool.route_field, pose[:, :2], jnp, rows=jnp.maximum(state.pool_row, 0))
+        return jnp.where(state.pool_row >= 0, pooled, own)
+
+    def make_pool(self, grids) -> TaskPool:
+        """The :class:`TaskPool` of tasks ``grids [P, 30, 30]`` bool (slot layouts, start lidar, route fields)."""
+        obstacles = self.slots_from_grids(grids)
+        start = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (grids.shape[0], 3))
+        return TaskPool(grids=grids, obstacles=obstacles, lidar=self.scan(start, obstacles, shared_pose=True),
+                        route_field=self.route_fields(grids))
 
     def laser_pose(self, pose):
         """Laser origin ``[N, 2]`` and heading ``[N]`` of robot poses ``[N, 3]``."""
@@ -288,6 +317,29 @@ class MjxSim:
             collision=state.collision & ~mask,
             lidar=jnp.where(m1, self.scan(pose, obstacles), state.lidar),
             route_field=state.route_field if new_field is None else jnp.where(m2, new_field, state.route_field),
+            pool_row=state.pool_row if new_field is None else jnp.where(mask, -1, state.pool_row),
+        )
+
+    def reset_from_pool(self, state: SimState, pool: TaskPool, mask, rows) -> SimState:
+        """Restart the envs where ``mask [N]`` at the start of pool tasks ``rows [N]`` (int; ignored elsewhere).
+
+        Row lookups and masked selects only, the same work whatever ``mask`` holds: no branch, no
+        gather of a variable number of envs, nothing read on the host.
+        """
+        n = state.pose.shape[0]
+        start = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (n, 3))
+        m1 = mask[:, None]
+        return state._replace(
+            pose=jnp.where(m1, start, state.pose),
+            velocity=jnp.where(m1, 0.0, state.velocity),
+            obstacles=jnp.where(mask[:, None, None], pool.obstacles[rows], state.obstacles),
+            step_count=jnp.where(mask, 0, state.step_count),
+            path_length=jnp.where(mask, 0.0, state.path_length),
+            start_distance=jnp.where(mask, rules.START_GOAL_DISTANCE, state.start_distance),
+            success=state.success & ~mask,
+            collision=state.collision & ~mask,
+            lidar=jnp.where(m1, pool.lidar[rows], state.lidar),
+            pool_row=jnp.where(mask, rows.astype(jnp.int32), state.pool_row),
         )
 
     def reset_from_grids(self, state: SimState, mask, grids) -> SimState:
@@ -321,6 +373,7 @@ class MjxSim:
             collision=put(state.collision, False),
             lidar=put(state.lidar, self.scan(pose, obstacles, shared_pose=True)),
             route_field=put(state.route_field, fields),
+            pool_row=put(state.pool_row, -1),
         )
 
     def reset_masked(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
@@ -365,11 +418,13 @@ class MjxSim:
         state, cache = jax.lax.switch(index, branches) if len(branches) > 1 else branches[0]()
         return state, cache, self.observe(state)
 
-    def step(self, state: SimState, action) -> tuple[SimState, dict]:
+    def step(self, state: SimState, action, pool: TaskPool | None = None) -> tuple[SimState, dict]:
         """One control step for every env: ``action [N, 2]`` = commanded (v, w).
 
         Envs whose episode is over (:func:`~barn_nav.sim.rules.episode_over`) stay as they are,
-        with reward 0. Returns the new state and the outputs (see :meth:`observe`, plus ``reward``).
+        with reward 0. ``pool``: the :class:`TaskPool` the envs with ``pool_row >= 0`` run tasks
+        of (their route fields). Returns the new state and the outputs (see :meth:`observe`, plus
+        ``reward``).
         """
         sim = self.sim
         command = rules.clip_command(action.astype(jnp.float32), sim, jnp)
@@ -384,15 +439,25 @@ class MjxSim:
             hit = hit | (self.collides(pose, state.obstacles) & ~over)
         step_count = jnp.where(over, state.step_count, state.step_count + 1)
         out = rules.episode_step(state.pose, pose, hit, step_count, state.start_distance, sim, self.reward, jnp,
-                                 prev_route=self.route_distance(state, state.pose),
-                                 route=self.route_distance(state, pose))
+                                 prev_route=self.route_distance(state, state.pose, pool),
+                                 route=self.route_distance(state, pose, pool))
         new_state = SimState(pose=pose, velocity=velocity, obstacles=state.obstacles, step_count=step_count,
                              path_length=odometer, start_distance=state.start_distance,
                              success=jnp.where(over, state.success, out["success"]),
                              collision=jnp.where(over, state.collision, hit),
                              lidar=jnp.where(over[:, None], state.lidar, self.scan(pose, state.obstacles)),
-                             route_field=state.route_field)
+                             route_field=state.route_field, pool_row=state.pool_row)
         return new_state, self.observe(new_state, jnp.where(over, 0.0, out["reward"]))
+
+    def step_and_reset(self, state: SimState, pool: TaskPool, action, rows) -> tuple[SimState, dict, dict]:
+        """:meth:`step`, then the envs it ended restart on pool tasks ``rows [N]`` (:meth:`reset_from_pool`).
+
+        Returns ``(state, step outputs, outputs after the restarts)`` (:meth:`observe`): the first
+        hold each finished episode's last step, the second what the next step starts from.
+        """
+        state, out = self.step(state, action, pool)
+        state = self.reset_from_pool(state, pool, out["terminated"] | out["truncated"], rows)
+        return state, out, self.observe(state)
 
     def observe(self, state: SimState, reward=None) -> dict:
         """The backend outputs of a state (``reward`` defaults to zeros)."""
@@ -409,15 +474,17 @@ class MjxSim:
             path_length=state.path_length, step_count=state.step_count,
         )
 
-    def rollout(self, state: SimState, actions, auto_reset: bool = False) -> tuple[SimState, dict]:
+    def rollout(self, state: SimState, actions, auto_reset: bool = False,
+                pool: TaskPool | None = None) -> tuple[SimState, dict]:
         """``T`` steps in one ``lax.scan``: ``actions [T, N, 2]`` -> (state, outputs stacked ``[T, ...]``).
 
         With ``auto_reset`` an env that terminates or truncates restarts at the start of the same
-        task right after the step (its outputs at that step are the final ones).
+        task right after the step (its outputs at that step are the final ones). ``pool``: as in
+        :meth:`step`.
         """
 
         def body(s, action):
-            s, out = self.step(s, action)
+            s, out = self.step(s, action, pool)
             if auto_reset:
                 s = self.reset(s, out["terminated"] | out["truncated"], s.obstacles)
             return s, out
@@ -437,7 +504,8 @@ def _empty_state(n: int, k: int, b: int, field_shape: tuple[int, int]) -> SimSta
     f = jnp.zeros
     return SimState(pose=f((n, 3)), velocity=f((n, 2)), obstacles=f((n, k, 2)), step_count=f(n, jnp.int32),
                     path_length=f(n), start_distance=jnp.full(n, rules.START_GOAL_DISTANCE, jnp.float32),
-                    success=f(n, bool), collision=f(n, bool), lidar=f((n, b)), route_field=f((n, *field_shape)))
+                    success=f(n, bool), collision=f(n, bool), lidar=f((n, b)), route_field=f((n, *field_shape)),
+                    pool_row=jnp.full(n, -1, jnp.int32))
 
 
 # ------------------------------------------------------------------- torch interface
@@ -563,6 +631,9 @@ def unpack_outputs(packed: tuple[jax.Array, jax.Array, jax.Array]) -> dict[str, 
 #: tasks whose route fields an ``MjxBackend`` keeps (about 56 KB each)
 ROUTE_CACHE_TASKS: int = 1024
 
+#: :class:`SimState` entries that ``get_state`` leaves out (functions of the grids)
+_DERIVED_STATE = ("route_field", "pool_row")
+
 
 class MjxBackend:
     """Batched BARN simulation on JAX behind the torch backend interface.
@@ -578,7 +649,9 @@ class MjxBackend:
     on the device and takes route fields from :attr:`route_cache`, computing only those of new
     tasks, without waiting on the torch side (XLA reads the index of its one ``lax.switch`` on
     the host). A :meth:`step` is one jitted call too; the outputs of both cross to
-    torch as three packed arrays (:func:`pack_outputs`).
+    torch as three packed arrays (:func:`pack_outputs`). With a task pool loaded
+    (:meth:`load_pool`), :meth:`step_and_reset` steps and restarts the finished envs on pool
+    tasks in one jitted call with no branch and no host read (:meth:`MjxSim.step_and_reset`).
 
     All outputs are dicts of torch tensors on ``device`` (zero-copy views of JAX buffers):
     ``lidar [N, B]``, ``goal [N, 2]``, ``velocity [N, 2]``, ``pose [N, 3]`` float32,
@@ -604,6 +677,8 @@ class MjxBackend:
         self._reset_masked = jax.jit(self._packed_reset, static_argnames=("bucket",), donate_argnums=(0, 1))
         self.bucket = reset_bucket(self.num_envs)
         self._step = jax.jit(self._packed_step, donate_argnums=0)
+        self._step_and_reset = jax.jit(self._packed_step_and_reset, donate_argnums=0)
+        self._make_pool = jax.jit(self.core.make_pool)
         self._route_fields = jax.jit(self.core.route_fields)
         self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
         # committed to the device, like every later state and cache (so the first calls compile once)
@@ -612,11 +687,70 @@ class MjxBackend:
         #: route fields of the tasks seen so far (``None``: compute every field at every reset)
         self.route_cache = (jax.device_put(new_route_cache(ROUTE_CACHE_TASKS, route.RASTER_SHAPE), self.jax_device)
                             if self.core.uses_route else None)
-        self.grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
+        #: the tasks :meth:`step_and_reset` restarts envs on (:meth:`load_pool`); ``None`` until loaded
+        self.pool: TaskPool | None = None
+        self._pool_grids: torch.Tensor | None = None
+        self._own_grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
 
-    def _packed_step(self, state: SimState, action):
-        state, out = self.core.step(state, action)
+    def _packed_step(self, state: SimState, pool: TaskPool | None, action):
+        state, out = self.core.step(state, action, pool)
         return state, pack_outputs(out)
+
+    def _packed_step_and_reset(self, state: SimState, pool: TaskPool, action, rows):
+        state, out, restarted = self.core.step_and_reset(state, pool, action, rows)
+        return state, pack_outputs(out), pack_outputs(restarted)
+
+    @property
+    def grids(self) -> torch.Tensor:
+        """``[N, 30, 30]`` bool, each env's task (a new tensor)."""
+        if self.pool is None:
+            return self._own_grids.clone()
+        row = to_torch(self.state.pool_row).to(torch.int64)  # a copy: the state's buffers are donated
+        pooled = self._pool_grids[row.clamp(min=0)]
+        return torch.where((row >= 0)[:, None, None], pooled, self._own_grids)
+
+    def load_pool(self, grids: torch.Tensor, check_tasks: bool = True) -> None:
+        """Prepare the tasks ``grids [P, 30, 30]`` bool that :meth:`step_and_reset` restarts envs on.
+
+        Their slot layouts, start-pose lidar and route fields are computed once here. The tasks must
+        fit the scene (checked unless ``check_tasks=False``, as in :meth:`reset`). Loading another
+        pool moves the envs running tasks of the old one onto their own copies (as if those tasks
+        had been given to :meth:`reset`).
+        """
+        check_reset_args(torch.ones(grids.shape[0], dtype=torch.bool, device=grids.device), grids, grids.shape[0],
+                         self.core.num_slots, self.name, check_tasks)
+        if self.pool is not None:
+            self._forget_pool()
+        grids = grids.to(self.device).contiguous()
+        self.pool = jax.device_put(self._make_pool(to_jax(grids)), self.jax_device)
+        self._pool_grids = grids.clone()
+
+    def _forget_pool(self) -> None:
+        grids = self.grids
+        pooled = self.state.pool_row >= 0
+        fields = self._route_fields(to_jax(grids.contiguous()))
+        self.state = self.state._replace(route_field=jnp.where(pooled[:, None, None], fields, self.state.route_field),
+                                         pool_row=jnp.full_like(self.state.pool_row, -1))
+        self._own_grids = grids
+        self.pool = self._pool_grids = None
+
+    def step_and_reset(self, action: torch.Tensor, rows: torch.Tensor) -> tuple[dict, dict]:
+        """:meth:`step`, then the envs that finished restart on pool tasks ``rows [N]`` (int), in one jitted call.
+
+        Returns ``(step outputs, outputs after the restarts)``, the same keys as :meth:`step`'s
+        (the second with ``reward`` 0). Needs :meth:`load_pool`. ``rows`` is read only where an
+        env finished.
+        """
+        if self.pool is None:
+            raise TaskError(f"{self.name}.step_and_reset: no task pool; call load_pool first")
+        check_action(action, self.num_envs, self.name)
+        if rows.shape != (self.num_envs,) or rows.dtype not in (torch.int32, torch.int64):
+            raise TaskError(f"{self.name}.step_and_reset: rows must be an int tensor of shape [{self.num_envs}], "
+                            f"got {rows.dtype} {list(rows.shape)}")
+        jax_action = to_jax(action.to(self.device, torch.float32))
+        jax_rows = to_jax(rows.to(self.device, torch.int32))
+        self.state, out, restarted = self._step_and_reset(self.state, self.pool, jax_action, jax_rows)
+        return unpack_outputs(out), unpack_outputs(restarted)
 
     def _packed_reset(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
         state, cache, out = self.core.reset_masked(state, cache, mask, grids, bucket)
@@ -632,7 +766,7 @@ class MjxBackend:
         mask, grids = mask.to(self.device), grids.to(self.device).contiguous()
         self.state, self.route_cache, out = self._reset_masked(self.state, self.route_cache, to_jax(mask), to_jax(grids),
                                                                bucket=self.bucket)
-        self.grids = torch.where(mask[:, None, None], grids, self.grids)
+        self._own_grids = torch.where(mask[:, None, None], grids, self._own_grids)
         return unpack_outputs(out)
 
     def warmup(self) -> None:
@@ -640,31 +774,36 @@ class MjxBackend:
         n = self.num_envs
         nobody = to_jax(torch.zeros(n, dtype=torch.bool, device=self.device))  # resets no env: same cache content
         self.state, self.route_cache, out = self._reset_masked(self.state, self.route_cache, nobody,
-                                                      to_jax(self.grids.contiguous()), bucket=self.bucket)
+                                                               to_jax(self._own_grids.contiguous()), bucket=self.bucket)
         jax.block_until_ready(out)
+        action = to_jax(torch.zeros(n, 2, device=self.device))
         copy = jax.tree_util.tree_map(jnp.copy, self.state)  # the step donates (consumes) the state it is given
-        jax.block_until_ready(self._step(copy, to_jax(torch.zeros(n, 2, device=self.device))))
+        jax.block_until_ready(self._step(copy, self.pool, action))
+        if self.pool is not None:
+            copy = jax.tree_util.tree_map(jnp.copy, self.state)
+            rows = jnp.zeros(n, jnp.int32, device=self.jax_device)
+            jax.block_until_ready(self._step_and_reset(copy, self.pool, action, rows))
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
         check_action(action, self.num_envs, self.name)
-        self.state, out = self._step(self.state, to_jax(action.to(self.device, torch.float32)))
+        self.state, out = self._step(self.state, self.pool, to_jax(action.to(self.device, torch.float32)))
         return unpack_outputs(out)
 
     def rollout(self, actions: torch.Tensor, auto_reset: bool = False) -> dict[str, torch.Tensor]:
         """``T`` steps in one compiled scan, ``actions [T, N, 2]`` -> outputs ``[T, N, ...]``."""
         self.state, out = self._rollout(self.state, to_jax(actions.to(self.device, torch.float32)),
-                                        auto_reset=auto_reset)
+                                        auto_reset=auto_reset, pool=self.pool)
         return {key: to_torch(value) for key, value in out.items()}
 
     def get_state(self) -> dict[str, torch.Tensor]:
         """Everything needed to continue bit-identically (copies, safe to keep).
 
-        The route fields are not included: they are a function of ``grids``, recomputed by
-        :meth:`set_state`.
+        The route fields and pool rows are not included: they are a function of ``grids``, recomputed
+        by :meth:`set_state` (which gives every env its own copy of its task).
         """
-        d = {k: to_torch(v).clone() for k, v in self.state._asdict().items() if k != "route_field"}
-        d["grids"] = self.grids.clone()
+        d = {k: to_torch(v).clone() for k, v in self.state._asdict().items() if k not in _DERIVED_STATE}
+        d["grids"] = self.grids
         return d
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
@@ -672,7 +811,7 @@ class MjxBackend:
         check_state_keys(state, self.name)
         fields = {}
         for key, current in self.state._asdict().items():
-            if key == "route_field":
+            if key in _DERIVED_STATE:
                 continue
             value = state[key].to(self.device)
             if tuple(value.shape) != tuple(current.shape):
@@ -680,9 +819,10 @@ class MjxBackend:
                                 f"expected {list(current.shape)}")
             fields[key] = jnp.array(to_jax(value.contiguous()), dtype=current.dtype, copy=True)  # JAX's own (donated)
         grids = state["grids"].to(self.device, torch.bool).clone()
-        if tuple(grids.shape) != tuple(self.grids.shape):
+        if tuple(grids.shape) != tuple(self._own_grids.shape):
             raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
-                            f"expected {list(self.grids.shape)}")
+                            f"expected {list(self._own_grids.shape)}")
         fields["route_field"] = self._route_fields(to_jax(grids))
+        fields["pool_row"] = jnp.full(self.num_envs, -1, jnp.int32, device=self.jax_device)
         self.state = SimState(**fields)
-        self.grids = grids
+        self._own_grids = grids

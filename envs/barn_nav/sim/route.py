@@ -191,8 +191,11 @@ def route_field(grids, xp):
     return xp.where(xp.isfinite(dist), dist, UNREACHABLE)
 
 
-def route_distance(field, xy, xp):
-    """Route distance (m) at world positions ``xy [N, 2]`` in fields ``[N, H, W]`` -> ``[N]`` (bilinear)."""
+def route_distance(field, xy, xp, rows=None):
+    """Route distance (m) at world positions ``xy [N, 2]`` in fields ``[N, H, W]`` -> ``[N]`` (bilinear).
+
+    ``rows [N]`` (int): position ``n`` reads field ``rows[n]`` of ``field [R, H, W]`` instead of field ``n``.
+    """
     h, w = RASTER_SHAPE
     fi = xp.clip((xy[:, 0] - G.FIELD_X0) / RES - I0, 0.0, h - 1.0)
     fj = xp.clip((xy[:, 1] - G.FIELD_Y0) / RES - J0, 0.0, w - 1.0)
@@ -202,8 +205,10 @@ def route_distance(field, xy, xp):
     flat = field.reshape(field.shape[0], h * w)
 
     def at(di, dj):
-        index = ((i0 + di) * w + (j0 + dj))[:, None]
-        return xp.take_along_axis(flat, index, axis=1)[:, 0]
+        index = (i0 + di) * w + (j0 + dj)
+        if rows is not None:
+            return flat[rows, index]
+        return xp.take_along_axis(flat, index[:, None], axis=1)[:, 0]
 
     return ((1 - ti) * ((1 - tj) * at(0, 0) + tj * at(0, 1))
             + ti * ((1 - tj) * at(1, 0) + tj * at(1, 1)))
