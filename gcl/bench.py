@@ -290,13 +290,16 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
             fused, jax_rows = jax.jit(sim._packed_step_and_reset), mjx_mod.to_jax(rows.int())
             timed("jitted JAX step + restarts on pool tasks", lambda: fused(sim.state, sim.pool, jax_action, jax_rows))
         core, state = sim.core, sim.state
-        scan, collides = jax.jit(core.scan), jax.jit(core.collides)
+        scan, collides, occupancy = jax.jit(core.scan), jax.jit(core.collides), jax.jit(core.occupancy)
         distance = jax.jit(core.route_distance)
         # the pieces of the jitted step, each jitted alone (the step runs them fused)
         timed(f"  lidar scan (1 per step; {core.lidar_method}, {core.lidar_kernel})",
               lambda: scan(state.pose, state.obstacles))
-        timed(f"  footprint collision (1 of {core.sim.substeps} per step)",
-              lambda: collides(state.pose, state.obstacles))
+        words = occupancy(state.obstacles)
+        timed(f"  footprint collision (1 of {core.sim.substeps} per step; near lattice cells)",
+              lambda: collides(state.pose, state.obstacles, words))
+        timed("  footprint collision against every cylinder", lambda: collides(state.pose, state.obstacles))
+        timed("  lattice occupancy (1 per step)", lambda: occupancy(state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose, sim.pool))
         if lidar_variants:
             for method in LIDAR_METHODS:  # every method x kernel but the env's own (Pallas compiled only)

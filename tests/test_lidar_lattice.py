@@ -155,3 +155,36 @@ def test_mjx_backend_lattice_kernel_reads_what_the_xla_march_reads():
     for a, b in zip(runs["xla"], runs["pallas"]):
         for key in a:
             torch.testing.assert_close(b[key], a[key], atol=0, rtol=0)
+
+
+def test_collision_against_the_near_cells_equals_the_test_against_every_cylinder():
+    """The footprint against the 7 x 7 cells around it gives what it gives against all ~500 cylinders.
+
+    Footprints scattered over the corridor, the field and beyond it on 32 default tasks, and footprints
+    placed just outside and just inside a cylinder of their task (within 2 mm of touching).
+    """
+    core = MjxBackend(1, device="cpu").core
+    grids = default_taskset().grids[:32]
+    obstacles = core.slots_from_grids(jnp.asarray(grids))
+    rng = np.random.default_rng(0)
+    n = len(grids)
+    poses = []
+    for k in range(40):  # scattered
+        poses.append(np.stack([rng.uniform(-5.0, 0.5, n), rng.uniform(-0.5, 14.0, n), rng.uniform(-np.pi, np.pi, n)], -1))
+    centres = np.asarray(obstacles)
+    for k in range(40):  # at a cylinder: the footprint's edge within 2 mm of it, either side
+        pick = centres[np.arange(n), rng.integers(0, (grids[:, 1:29].reshape(n, -1).sum(1)).clip(1))]
+        yaw = rng.uniform(-np.pi, np.pi, n)
+        side = rng.choice([-1.0, 1.0], n)
+        gap = float(np.asarray(core.scene.half_extents)[1]) + G.CYLINDER_RADIUS + rng.uniform(-2e-3, 2e-3, n)
+        xy = pick + gap[:, None] * side[:, None] * np.stack([-np.sin(yaw), np.cos(yaw)], -1)
+        poses.append(np.concatenate([xy, yaw[:, None]], -1))
+    collides = jax.jit(core.collides)
+    words = jax.jit(core.occupancy)(obstacles)
+    near = far = 0
+    for pose in poses:
+        pose = f32(pose)
+        exact = np.asarray(collides(pose, obstacles))
+        assert np.array_equal(np.asarray(collides(pose, obstacles, words)), exact)
+        near, far = near + int(exact.sum()), far + int((~exact).sum())
+    assert near > 300 and far > 1000  # both outcomes, many times

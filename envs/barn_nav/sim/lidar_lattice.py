@@ -93,6 +93,31 @@ def occupancy(lattice: Lattice, centres):
     return jnp.zeros((n, lattice.ny), jnp.int32).at[rows, iy].add(bits, mode="drop")
 
 
+def near_cylinders(lattice: Lattice, words, xy, reach: float):
+    """Centres ``[N, W * W, 2]`` (m) of the cylinders within ``reach`` (m) of points ``xy [N, 2]`` (m), and more.
+
+    The occupied cells of ``words [N, ny]`` (:func:`occupancy`) in the ``W x W`` window of cells
+    around each point that holds every cell centre within ``reach`` of it (``W`` fixed by ``reach``
+    and the cell side); the window's empty cells and those off the lattice are placed 1e6 m away.
+    A collision test against these centres gives what it gives against all of them, for shapes
+    within ``reach`` of the point.
+    """
+    h = lattice.cell
+    w = int(np.floor(2 * reach / h)) + 2
+    steps = jnp.arange(w, dtype=jnp.int32)
+    ix = jnp.floor((xy[:, 0] - reach - lattice.x0) / h).astype(jnp.int32)[:, None] + steps  # [N, W] columns
+    iy = jnp.floor((xy[:, 1] - reach - lattice.y0) / h).astype(jnp.int32)[:, None] + steps  # [N, W] rows
+    row = jnp.take_along_axis(words, jnp.clip(iy, 0, lattice.ny - 1), axis=1)
+    row = jnp.where((iy >= 0) & (iy < lattice.ny), row, 0)
+    bit = jnp.right_shift(row[:, :, None], jnp.clip(ix, 0, 31)[:, None, :]) & 1  # [N, W rows, W columns]
+    occupied = (bit == 1) & ((ix >= 0) & (ix < lattice.nx))[:, None, :]
+    cx = lattice.x0 + (ix.astype(jnp.float32) + 0.5) * h
+    cy = lattice.y0 + (iy.astype(jnp.float32) + 0.5) * h
+    centres = jnp.stack(jnp.broadcast_arrays(cx[:, None, :], cy[:, :, None]), axis=-1)
+    centres = jnp.where(occupied[..., None], centres, 1e6)
+    return centres.reshape(xy.shape[0], w * w, 2)
+
+
 def _march(ox, oy, dx, dy, row_word, lattice: Lattice, radius: float, max_range: float, any_active,
            cells_per_check: int = CELLS_PER_CHECK):
     """First hit along rays ``o + t d`` (``t >= 0``, ``|d| = 1``), every argument ``[..]`` (same shape).

@@ -219,7 +219,7 @@ class MjxSim:
 
     def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None,
              skip_parked: bool | None = None, disjoint: bool | None = None, shared_pose: bool = False,
-             kernel: str | None = None, method: str | None = None):
+             kernel: str | None = None, method: str | None = None, words=None):
         """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``.
 
         ``method``, ``kernel``, ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override
@@ -228,10 +228,11 @@ class MjxSim:
         ``shared_pose``: every row is at ``pose[0]`` (a reset's start pose), so the fixed cylinders
         are cast from one row. Under ``jit`` that row is a constant, which XLA folds at compile time
         (cheap for one row, seconds for a batch of 16384).
+        ``words``: the :meth:`occupancy` of ``obstacles`` when the caller has it (the lattice method reads it).
         """
         kernel = self.lidar_kernel if kernel is None else kernel
         if (self.lidar_method if method is None else method) == "lattice":
-            return self._scan_lattice(pose, obstacles, kernel)
+            return self._scan_lattice(pose, obstacles, kernel, words)
         if kernel == "pallas":
             return self._scan_kernel(pose, obstacles)
         sim = self.sim
@@ -264,21 +265,35 @@ class MjxSim:
         return lidar.ray_circle_ranges_kernel(origin, yaw, centres, s.beam_angles, counts, s.radius, s.max_range,
                                               interpret=self.lidar_kernel_interpreted)
 
-    def _scan_lattice(self, pose, obstacles, kernel: str):
+    def _scan_lattice(self, pose, obstacles, kernel: str, words=None):
         """:meth:`scan` by marching the lattice (:mod:`barn_nav.sim.lidar_lattice`), in Pallas or XLA."""
         s = self.scene
         origin, yaw = self.laser_pose(pose)
-        words = self.fixed_words[None] + lidar_lattice.occupancy(self.lattice, obstacles)  # parked slots drop out
+        words = self.occupancy(obstacles) if words is None else words
         args = dict(lattice=self.lattice, radius=s.radius, max_range=s.max_range)
         if kernel == "pallas":
             return lidar_lattice.lattice_ranges(origin, yaw, words, s.beam_angles,
                                                 interpret=self.lidar_kernel_interpreted, **args)
         return lidar_lattice.lattice_ranges_xla(origin, yaw, words, s.beam_angles, **args)
 
-    def collides(self, pose, obstacles):
-        """Footprint overlap ``[N]`` bool at poses ``[N, 3]``."""
+    def occupancy(self, obstacles):
+        """Occupied lattice cells ``[N, ny]`` int32 (:func:`~barn_nav.sim.lidar_lattice.occupancy`), fixed cylinders included."""
+        return self.fixed_words[None] + lidar_lattice.occupancy(self.lattice, obstacles)  # parked slots drop out
+
+    def collides(self, pose, obstacles, words=None):
+        """Footprint overlap ``[N]`` bool at poses ``[N, 3]``.
+
+        With the occupancy ``words`` of ``obstacles`` (:meth:`occupancy`) the footprint is tested
+        against the cylinders of the lattice cells around it only
+        (:func:`~barn_nav.sim.lidar_lattice.near_cylinders`: 49 instead of every cylinder; the
+        same result); without, against every fixed and slot cylinder.
+        """
         s = self.scene
         box = jnp.concatenate([_body_point(pose, s.footprint_xy), pose[:, 2:]], axis=-1)
+        if words is not None:
+            reach = float(np.hypot(*np.asarray(s.half_extents, np.float64))) + s.radius + 1e-3
+            near = lidar_lattice.near_cylinders(self.lattice, words, box[:, :2], reach)
+            return lidar.footprint_collides(box, near, s.half_extents, s.radius)
         return (lidar.footprint_collides(box, s.fixed, s.half_extents, s.radius)
                 | lidar.footprint_collides(box, obstacles, s.half_extents, s.radius))
 
@@ -430,13 +445,14 @@ class MjxSim:
         command = rules.clip_command(action.astype(jnp.float32), sim, jnp)
         pose, velocity, odometer = state.pose, state.velocity, state.path_length
         over = rules.episode_over(state.success, state.collision, state.step_count, sim, jnp)  # frozen envs
+        words = self.occupancy(state.obstacles)  # for the collision tests and the lattice lidar
         hit = jnp.zeros(pose.shape[0], bool)
         for _ in range(sim.substeps):
             new = rules.substep(pose, velocity, odometer, command, sim, jnp)
             keep = hit | over
             pose, velocity, odometer = (jnp.where(keep.reshape(-1, *([1] * (a.ndim - 1))), a, b)
                                         for a, b in zip((pose, velocity, odometer), new))
-            hit = hit | (self.collides(pose, state.obstacles) & ~over)
+            hit = hit | (self.collides(pose, state.obstacles, words) & ~over)
         step_count = jnp.where(over, state.step_count, state.step_count + 1)
         out = rules.episode_step(state.pose, pose, hit, step_count, state.start_distance, sim, self.reward, jnp,
                                  prev_route=self.route_distance(state, state.pose, pool),
@@ -445,7 +461,7 @@ class MjxSim:
                              path_length=odometer, start_distance=state.start_distance,
                              success=jnp.where(over, state.success, out["success"]),
                              collision=jnp.where(over, state.collision, hit),
-                             lidar=jnp.where(over[:, None], state.lidar, self.scan(pose, state.obstacles)),
+                             lidar=jnp.where(over[:, None], state.lidar, self.scan(pose, state.obstacles, words=words)),
                              route_field=state.route_field, pool_row=state.pool_row)
         return new_state, self.observe(new_state, jnp.where(over, 0.0, out["reward"]))
 
