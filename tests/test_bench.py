@@ -74,7 +74,8 @@ def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
                  "--json"]) == 0
     parts = {p["part"]: p for p in json.loads(capsys.readouterr().out)}
     assert {"env.step_and_maybe_reset", "env.step (no reset)", "backend.step", "jitted JAX step",
-            "  lidar scan (1 per step; brute, xla)", "  footprint collision (1 of 3 per step)",
+            "  lidar scan (1 per step; brute, xla)", "  footprint collision (1 of 3 per step; near lattice cells)",
+            "  footprint collision against every cylinder", "  lattice occupancy (1 per step)",
             "  route distance lookup (1 of 2 per step)", "backend.reset of 1 envs",
             "env.reset of 1 envs (TorchRL partial reset)", "reset_rows, 4 rows, cached fields", "reset_rows, 4 rows, computed fields",
             "route cache lookup, 4 rows"} == set(parts)
