@@ -122,6 +122,11 @@ def _occupied_slots(obstacles):
     return (obstacles[..., 0] < mjcf.PARK_X0 - 1.0).sum(axis=1)
 
 
+def _start_poses(n: int):
+    """``[N, 3]`` float32: every env at the start pose (x, y m, yaw rad)."""
+    return jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (n, 3))
+
+
 def _body_point(pose, xy):
     """World position of body-frame point ``xy [2]`` for poses ``[N, 3]`` -> ``[N, 2]``."""
     c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
@@ -201,7 +206,7 @@ class MjxSim:
     def make_pool(self, grids) -> TaskPool:
         """The :class:`TaskPool` of tasks ``grids [P, 30, 30]`` bool (slot layouts, start lidar, route fields)."""
         obstacles = self.slots_from_grids(grids)
-        start = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (grids.shape[0], 3))
+        start = _start_poses(grids.shape[0])
         return TaskPool(grids=grids, obstacles=obstacles, lidar=self.scan(start, obstacles, shared_pose=True),
                         route_field=self.route_fields(grids))
 
@@ -316,7 +321,7 @@ class MjxSim:
         it they keep theirs (a restart on the same task). Rows outside ``mask`` are ignored.
         """
         n = state.pose.shape[0]
-        start = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (n, 3))
+        start = _start_poses(n)
         m1, m2 = mask[:, None], mask[:, None, None]
         pose = jnp.where(m1, start, state.pose)
         obstacles = jnp.where(m2, new_obstacles.astype(jnp.float32), state.obstacles)
@@ -342,7 +347,7 @@ class MjxSim:
         gather of a variable number of envs, nothing read on the host.
         """
         n = state.pose.shape[0]
-        start = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (n, 3))
+        start = _start_poses(n)
         m1 = mask[:, None]
         return state._replace(
             pose=jnp.where(m1, start, state.pose),
@@ -371,7 +376,7 @@ class MjxSim:
         obstacles = self.slots_from_grids(grids)
         fields = self.route_fields(grids) if fields is None else fields
         r = rows.shape[0]
-        pose = jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (r, 3))
+        pose = _start_poses(r)
 
         def put(full, value):
             return full.at[rows].set(jnp.broadcast_to(value, (r, *full.shape[1:])).astype(full.dtype),
