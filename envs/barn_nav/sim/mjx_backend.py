@@ -165,6 +165,9 @@ class MjxSim:
                 self.scene.radius)
             #: ``[ny]`` int32 occupancy rows of the fixed cylinders
             self.fixed_words = lidar_lattice.occupancy(self.lattice, self.scene.fixed[None])[0]
+        #: distance (m) from the footprint centre beyond which no cylinder centre can touch the footprint
+        #: (half diagonal + radius + 1 mm)
+        self.footprint_reach = float(np.hypot(*np.asarray(self.scene.half_extents, np.float64))) + self.scene.radius + 1e-3
 
     # ----------------------------------------------------------------- geometry
     def slots_from_grids(self, grids):
@@ -296,8 +299,7 @@ class MjxSim:
         s = self.scene
         box = jnp.concatenate([_body_point(pose, s.footprint_xy), pose[:, 2:]], axis=-1)
         if words is not None:
-            reach = float(np.hypot(*np.asarray(s.half_extents, np.float64))) + s.radius + 1e-3
-            near = lidar_lattice.near_cylinders(self.lattice, words, box[:, :2], reach)
+            near = lidar_lattice.near_cylinders(self.lattice, words, box[:, :2], self.footprint_reach)
             return lidar.footprint_collides(box, near, s.half_extents, s.radius)
         return (lidar.footprint_collides(box, s.fixed, s.half_extents, s.radius)
                 | lidar.footprint_collides(box, obstacles, s.half_extents, s.radius))
@@ -710,7 +712,6 @@ class MjxBackend:
                             if self.core.uses_route else None)
         #: the tasks :meth:`step_and_reset` restarts envs on (:meth:`load_pool`); ``None`` until loaded
         self.pool: TaskPool | None = None
-        self._pool_grids: torch.Tensor | None = None
         self._own_grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
 
     def _packed_step(self, state: SimState, pool: TaskPool | None, action):
@@ -723,11 +724,11 @@ class MjxBackend:
 
     @property
     def grids(self) -> torch.Tensor:
-        """``[N, 30, 30]`` bool, each env's task (a new tensor)."""
+        """``[N, 30, 30]`` bool, each env's task (do not modify it; :meth:`get_state` returns a copy)."""
         if self.pool is None:
-            return self._own_grids.clone()
+            return self._own_grids
         row = to_torch(self.state.pool_row).to(torch.int64)  # a copy: the state's buffers are donated
-        pooled = self._pool_grids[row.clamp(min=0)]
+        pooled = to_torch(self.pool.grids)[row.clamp(min=0)]  # the pool is never donated
         return torch.where((row >= 0)[:, None, None], pooled, self._own_grids)
 
     def load_pool(self, grids: torch.Tensor, check_tasks: bool = True) -> None:
@@ -742,9 +743,8 @@ class MjxBackend:
                          self.core.num_slots, self.name, check_tasks)
         if self.pool is not None:
             self._forget_pool()
-        grids = grids.to(self.device).contiguous()
+        grids = grids.to(self.device).clone()  # the pool keeps it (zero-copy): its own copy
         self.pool = jax.device_put(self._make_pool(to_jax(grids)), self.jax_device)
-        self._pool_grids = grids.clone()
 
     def _forget_pool(self) -> None:
         grids = self.grids
@@ -753,7 +753,7 @@ class MjxBackend:
         self.state = self.state._replace(route_field=jnp.where(pooled[:, None, None], fields, self.state.route_field),
                                          pool_row=jnp.full_like(self.state.pool_row, -1))
         self._own_grids = grids
-        self.pool = self._pool_grids = None
+        self.pool = None
 
     def step_and_reset(self, action: torch.Tensor, rows: torch.Tensor) -> tuple[dict, dict]:
         """:meth:`step`, then the envs that finished restart on pool tasks ``rows [N]`` (int), in one jitted call.
@@ -824,7 +824,7 @@ class MjxBackend:
         by :meth:`set_state` (which gives every env its own copy of its task).
         """
         d = {k: to_torch(v).clone() for k, v in self.state._asdict().items() if k not in _DERIVED_STATE}
-        d["grids"] = self.grids
+        d["grids"] = self.grids.clone()
         return d
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
