@@ -127,6 +127,31 @@ def _start_poses(n: int):
     return jnp.broadcast_to(jnp.array([*G.START_XY, G.START_YAW], jnp.float32), (n, 3))
 
 
+def _restart(state: SimState, mask, obstacles, lidar_at, **changes) -> SimState:
+    """``state`` with the envs where ``mask [N]`` restarted at the start pose among ``obstacles [N, K, 2]``.
+
+    Their step count, odometer, velocity and outcomes start over, and their lidar is
+    ``lidar_at(pose [N, 3], obstacles [N, K, 2]) -> [N, B]`` of the restarted state (read on the
+    ``mask`` rows only). ``changes``: other :class:`SimState` fields, as given. Rows outside
+    ``mask`` keep theirs.
+    """
+    m1 = mask[:, None]
+    pose = jnp.where(m1, _start_poses(mask.shape[0]), state.pose)
+    obstacles = jnp.where(mask[:, None, None], obstacles.astype(jnp.float32), state.obstacles)
+    return state._replace(
+        pose=pose,
+        velocity=jnp.where(m1, 0.0, state.velocity),
+        obstacles=obstacles,
+        step_count=jnp.where(mask, 0, state.step_count),
+        path_length=jnp.where(mask, 0.0, state.path_length),
+        start_distance=jnp.where(mask, rules.START_GOAL_DISTANCE, state.start_distance),
+        success=state.success & ~mask,
+        collision=state.collision & ~mask,
+        lidar=jnp.where(m1, lidar_at(pose, obstacles), state.lidar),
+        **changes,
+    )
+
+
 def _body_point(pose, xy):
     """World position of body-frame point ``xy [2]`` for poses ``[N, 3]`` -> ``[N, 2]``."""
     c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
@@ -322,25 +347,10 @@ class MjxSim:
         ``new_field`` (``[N, H, W]``, see :meth:`route_fields`) replaces their route fields; without
         it they keep theirs (a restart on the same task). Rows outside ``mask`` are ignored.
         """
-        n = state.pose.shape[0]
-        start = _start_poses(n)
-        m1, m2 = mask[:, None], mask[:, None, None]
-        pose = jnp.where(m1, start, state.pose)
-        obstacles = jnp.where(m2, new_obstacles.astype(jnp.float32), state.obstacles)
-        zero = jnp.zeros(n, jnp.float32)
-        return SimState(
-            pose=pose,
-            velocity=jnp.where(m1, 0.0, state.velocity),
-            obstacles=obstacles,
-            step_count=jnp.where(mask, 0, state.step_count),
-            path_length=jnp.where(mask, zero, state.path_length),
-            start_distance=jnp.where(mask, rules.START_GOAL_DISTANCE, state.start_distance),
-            success=state.success & ~mask,
-            collision=state.collision & ~mask,
-            lidar=jnp.where(m1, self.scan(pose, obstacles), state.lidar),
-            route_field=state.route_field if new_field is None else jnp.where(m2, new_field, state.route_field),
-            pool_row=state.pool_row if new_field is None else jnp.where(mask, -1, state.pool_row),
-        )
+        changes = {} if new_field is None else dict(
+            route_field=jnp.where(mask[:, None, None], new_field, state.route_field),
+            pool_row=jnp.where(mask, -1, state.pool_row))
+        return _restart(state, mask, new_obstacles, self.scan, **changes)
 
     def reset_from_pool(self, state: SimState, pool: TaskPool, mask, rows) -> SimState:
         """Restart the envs where ``mask [N]`` at the start of pool tasks ``rows [N]`` (int; ignored elsewhere).
@@ -348,21 +358,8 @@ class MjxSim:
         Row lookups and masked selects only, the same work whatever ``mask`` holds: no branch, no
         gather of a variable number of envs, nothing read on the host.
         """
-        n = state.pose.shape[0]
-        start = _start_poses(n)
-        m1 = mask[:, None]
-        return state._replace(
-            pose=jnp.where(m1, start, state.pose),
-            velocity=jnp.where(m1, 0.0, state.velocity),
-            obstacles=jnp.where(mask[:, None, None], pool.obstacles[rows], state.obstacles),
-            step_count=jnp.where(mask, 0, state.step_count),
-            path_length=jnp.where(mask, 0.0, state.path_length),
-            start_distance=jnp.where(mask, rules.START_GOAL_DISTANCE, state.start_distance),
-            success=state.success & ~mask,
-            collision=state.collision & ~mask,
-            lidar=jnp.where(m1, pool.lidar[rows], state.lidar),
-            pool_row=jnp.where(mask, rows.astype(jnp.int32), state.pool_row),
-        )
+        return _restart(state, mask, pool.obstacles[rows], lambda pose, obstacles: pool.lidar[rows],
+                        pool_row=jnp.where(mask, rows.astype(jnp.int32), state.pool_row))
 
     def reset_from_grids(self, state: SimState, mask, grids) -> SimState:
         """:meth:`reset` with the obstacles and route fields of task grids ``[N, 30, 30]`` bool."""
