@@ -349,3 +349,41 @@ def test_mjx_task_pool_errors_and_reload():
         got = backend.step(action)
         for key in want:
             torch.testing.assert_close(got[key], want[key], rtol=1e-6, atol=1e-5)
+
+
+def test_restarts_on_pool_rows_and_on_the_same_task_agree_across_backends(backends):
+    """``step_and_reset`` / ``restart``: both backends restart the same envs on the same tasks, from the same start.
+
+    Rows: a pool row (another task, or the one the env is on) or -1 (the task it is on, here its own grid).
+    """
+    tasks = hand_made_tasks()
+    rows = torch.tensor([1, -1, 0, 3])
+    for backend in backends:
+        backend.load_pool(tasks)
+        backend.reset(torch.ones(N, dtype=torch.bool), tasks.flip(0))  # own copies first
+    actions = straight_then_random(5)
+    restarts = 0
+    for action in actions[:45]:
+        (a, a_next), (b, b_next) = (backend.step_and_reset(action, rows) for backend in backends)
+        for flag in ("collision", "success", "terminated", "truncated"):
+            assert torch.equal(a[flag], b[flag]), flag
+        done = a["terminated"] | a["truncated"]
+        restarts += int(done.sum())
+        for out in (a_next, b_next):
+            assert (out["step_count"][done] == 0).all() and not (out["terminated"] | out["truncated"])[done].any()
+            torch.testing.assert_close(out["pose"][done], torch.tensor([*G.START_XY, G.START_YAW]).expand(int(done.sum()), 3))
+        torch.testing.assert_close(a_next["lidar"][done], b_next["lidar"][done], atol=1e-3, rtol=0)
+        assert torch.equal(a_next["step_count"].long(), b_next["step_count"].long())
+        assert np.array_equal(np.asarray(backends[0].state.pool_row), backends[1].pool_row)
+        assert torch.equal(backends[0].grids, backends[1].grids)
+    assert restarts >= 4
+    grids = backends[0].grids
+    assert torch.equal(grids[[0, 2]], tasks[[1, 0]]) and torch.equal(grids[1], tasks.flip(0)[1])
+    state = [backend.get_state() for backend in backends]
+    for backend in backends:  # a restart on pool rows without a step, and -1: the same task again
+        out = backend.restart(torch.tensor([True, True, False, False]), torch.tensor([2, -1, 0, 0]))
+        assert out["step_count"].tolist()[:2] == [0, 0]
+    assert torch.equal(backends[0].grids, backends[1].grids) and torch.equal(backends[0].grids[0], tasks[2])
+    for backend, saved in zip(backends, state):
+        backend.set_state(saved)
+        assert torch.equal(backend.grids, grids)

@@ -53,7 +53,7 @@ def make_backend(name: str, num_envs: int, sim: SimConfig | None = None, reward:
 
 #: keys of a backend's ``get_state()`` dict
 STATE_KEYS = ("pose", "velocity", "obstacles", "grids", "step_count", "path_length", "start_distance",
-              "success", "collision", "lidar")
+              "success", "collision", "lidar", "pool_row", "start_lidar")
 
 
 def _describe(x) -> str:

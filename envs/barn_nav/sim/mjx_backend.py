@@ -56,14 +56,15 @@ class SimState(NamedTuple):
     lidar: jax.Array  #: [N, B] ranges at the current pose (m)
     route_field: jax.Array  #: [N, H, W] route distance to the goal (m), or [N, 1, 1] zeros when unused
     pool_row: jax.Array  #: [N] int32 the env's task as a row of the :class:`TaskPool`; -1: its own (``route_field``)
+    start_lidar: jax.Array  #: [N, B] ranges at the start pose of the env's task (m): a restart on the same task
 
 
 class TaskPool(NamedTuple):
     """``P`` tasks prepared once, so that restarting an env on one is a row lookup (a pytree on the device).
 
     Everything a reset writes that depends on the task alone: its slot layout, the lidar at the
-    start pose and its route field. :meth:`MjxSim.reset_from_pool` restarts envs on rows of it
-    without computing anything, so a reset costs the same whatever the number of rows.
+    start pose and its route field. :meth:`MjxSim.restart` restarts envs on rows of it without
+    computing anything, so a restart costs the same whatever the number of rows.
     """
 
     grids: jax.Array  #: [P, 30, 30] bool the tasks
@@ -130,14 +131,15 @@ def _start_poses(n: int):
 def _restart(state: SimState, mask, obstacles, lidar_at, **changes) -> SimState:
     """``state`` with the envs where ``mask [N]`` restarted at the start pose among ``obstacles [N, K, 2]``.
 
-    Their step count, odometer, velocity and outcomes start over, and their lidar is
-    ``lidar_at(pose [N, 3], obstacles [N, K, 2]) -> [N, B]`` of the restarted state (read on the
-    ``mask`` rows only). ``changes``: other :class:`SimState` fields, as given. Rows outside
-    ``mask`` keep theirs.
+    Their step count, odometer, velocity and outcomes start over, and their lidar (and
+    ``start_lidar``) is ``lidar_at(pose [N, 3], obstacles [N, K, 2]) -> [N, B]`` of the restarted
+    state (read on the ``mask`` rows only). ``changes``: other :class:`SimState` fields, as given.
+    Rows outside ``mask`` keep theirs.
     """
     m1 = mask[:, None]
     pose = jnp.where(m1, _start_poses(mask.shape[0]), state.pose)
     obstacles = jnp.where(mask[:, None, None], obstacles.astype(jnp.float32), state.obstacles)
+    lidar = jnp.where(m1, lidar_at(pose, obstacles), state.lidar)
     return state._replace(
         pose=pose,
         velocity=jnp.where(m1, 0.0, state.velocity),
@@ -147,7 +149,8 @@ def _restart(state: SimState, mask, obstacles, lidar_at, **changes) -> SimState:
         start_distance=jnp.where(mask, rules.START_GOAL_DISTANCE, state.start_distance),
         success=state.success & ~mask,
         collision=state.collision & ~mask,
-        lidar=jnp.where(m1, lidar_at(pose, obstacles), state.lidar),
+        lidar=lidar,
+        start_lidar=jnp.where(m1, lidar, state.start_lidar),
         **changes,
     )
 
@@ -352,14 +355,20 @@ class MjxSim:
             pool_row=jnp.where(mask, -1, state.pool_row))
         return _restart(state, mask, new_obstacles, self.scan, **changes)
 
-    def reset_from_pool(self, state: SimState, pool: TaskPool, mask, rows) -> SimState:
+    def restart(self, state: SimState, pool: TaskPool, mask, rows) -> SimState:
         """Restart the envs where ``mask [N]`` at the start of pool tasks ``rows [N]`` (int; ignored elsewhere).
 
-        Row lookups and masked selects only, the same work whatever ``mask`` holds: no branch, no
-        gather of a variable number of envs, nothing read on the host.
+        A row of -1 restarts the env on the task it is on (a pool task or its own), from its
+        ``start_lidar``. Row lookups and masked selects only, the same work whatever ``mask`` holds:
+        no branch, no gather of a variable number of envs, nothing read on the host.
         """
-        return _restart(state, mask, pool.obstacles[rows], lambda pose, obstacles: pool.lidar[rows],
-                        pool_row=jnp.where(mask, rows.astype(jnp.int32), state.pool_row))
+        rows = rows.astype(jnp.int32)
+        pooled = rows >= 0
+        at = jnp.maximum(rows, 0)
+        obstacles = jnp.where(pooled[:, None, None], pool.obstacles[at], state.obstacles)
+        lidar = jnp.where(pooled[:, None], pool.lidar[at], state.start_lidar)
+        return _restart(state, mask, obstacles, lambda pose, obstacles: lidar,
+                        pool_row=jnp.where(mask & pooled, rows, state.pool_row))
 
     def reset_from_grids(self, state: SimState, mask, grids) -> SimState:
         """:meth:`reset` with the obstacles and route fields of task grids ``[N, 30, 30]`` bool."""
@@ -381,6 +390,7 @@ class MjxSim:
             return full.at[rows].set(jnp.broadcast_to(value, (r, *full.shape[1:])).astype(full.dtype),
                                      mode="drop")
 
+        lidar = self.scan(pose, obstacles, shared_pose=True)
         return SimState(
             pose=put(state.pose, pose),
             velocity=put(state.velocity, 0.0),
@@ -390,9 +400,10 @@ class MjxSim:
             start_distance=put(state.start_distance, rules.START_GOAL_DISTANCE),
             success=put(state.success, False),
             collision=put(state.collision, False),
-            lidar=put(state.lidar, self.scan(pose, obstacles, shared_pose=True)),
+            lidar=put(state.lidar, lidar),
             route_field=put(state.route_field, fields),
             pool_row=put(state.pool_row, -1),
+            start_lidar=put(state.start_lidar, lidar),
         )
 
     def reset_masked(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
@@ -466,17 +477,17 @@ class MjxSim:
                              success=jnp.where(over, state.success, out["success"]),
                              collision=jnp.where(over, state.collision, hit),
                              lidar=jnp.where(over[:, None], state.lidar, self.scan(pose, state.obstacles, words=words)),
-                             route_field=state.route_field, pool_row=state.pool_row)
+                             route_field=state.route_field, pool_row=state.pool_row, start_lidar=state.start_lidar)
         return new_state, self.observe(new_state, jnp.where(over, 0.0, out["reward"]))
 
     def step_and_reset(self, state: SimState, pool: TaskPool, action, rows) -> tuple[SimState, dict, dict]:
-        """:meth:`step`, then the envs it ended restart on pool tasks ``rows [N]`` (:meth:`reset_from_pool`).
+        """:meth:`step`, then the envs it ended restart on pool tasks ``rows [N]`` (:meth:`restart`; -1: same task).
 
         Returns ``(state, step outputs, outputs after the restarts)`` (:meth:`observe`): the first
         hold each finished episode's last step, the second what the next step starts from.
         """
         state, out = self.step(state, action, pool)
-        state = self.reset_from_pool(state, pool, out["terminated"] | out["truncated"], rows)
+        state = self.restart(state, pool, out["terminated"] | out["truncated"], rows)
         return state, out, self.observe(state)
 
     def observe(self, state: SimState, reward=None) -> dict:
@@ -525,7 +536,7 @@ def _empty_state(n: int, k: int, b: int, field_shape: tuple[int, int]) -> SimSta
     return SimState(pose=f((n, 3)), velocity=f((n, 2)), obstacles=f((n, k, 2)), step_count=f(n, jnp.int32),
                     path_length=f(n), start_distance=jnp.full(n, rules.START_GOAL_DISTANCE, jnp.float32),
                     success=f(n, bool), collision=f(n, bool), lidar=f((n, b)), route_field=f((n, *field_shape)),
-                    pool_row=jnp.full(n, -1, jnp.int32))
+                    pool_row=jnp.full(n, -1, jnp.int32), start_lidar=f((n, b)))
 
 
 # ------------------------------------------------------------------- torch interface
@@ -652,7 +663,7 @@ def unpack_outputs(packed: tuple[jax.Array, jax.Array, jax.Array]) -> dict[str, 
 ROUTE_CACHE_TASKS: int = 1024
 
 #: :class:`SimState` entries that ``get_state`` leaves out (functions of the grids)
-_DERIVED_STATE = ("route_field", "pool_row")
+_DERIVED_STATE = ("route_field",)
 
 
 class MjxBackend:
@@ -665,19 +676,24 @@ class MjxBackend:
             JAX runs on the matching device.
         seed: kept for the shared backend signature; the simulation is deterministic.
 
-    A :meth:`reset` is one jitted call (:meth:`MjxSim.reset_masked`): it picks the envs to restart
-    on the device and takes route fields from :attr:`route_cache`, computing only those of new
-    tasks, without waiting on the torch side (XLA reads the index of its one ``lax.switch`` on
-    the host). A :meth:`step` is one jitted call too; the outputs of both cross to
-    torch as three packed arrays (:func:`pack_outputs`). With a task pool loaded
-    (:meth:`load_pool`), :meth:`step_and_reset` steps and restarts the finished envs on pool
-    tasks in one jitted call with no branch and no host read (:meth:`MjxSim.step_and_reset`).
+    The interface (shared with the ``mujoco`` backend):
 
-    All outputs are dicts of torch tensors on ``device`` (zero-copy views of JAX buffers):
-    ``lidar [N, B]``, ``goal [N, 2]``, ``velocity [N, 2]``, ``pose [N, 3]`` float32,
-    ``reward [N]``, ``progress [N]``, ``path_length [N]`` float32, ``terminated``,
-    ``truncated``, ``success``, ``collision`` ``[N]`` bool, ``step_count [N]`` int32.
-    Call :meth:`reset` with every env in ``mask`` before the first :meth:`step`.
+    * :meth:`load_pool`: the tasks envs are restarted on by row (:class:`TaskPool`, prepared once).
+    * :meth:`reset`: restart envs on tasks given as grids (their own copies). One jitted call
+      (:meth:`MjxSim.reset_masked`) that takes route fields from :attr:`route_cache`, computing
+      only those of new tasks (XLA reads the index of its one ``lax.switch`` on the host).
+    * :meth:`restart`: restart envs on pool rows, or on the task they are on (row -1). One jitted
+      call of masked selects (:meth:`MjxSim.restart`), nothing read on the host.
+    * :meth:`step`: one control step; envs whose episode is over stay as they are.
+    * :meth:`step_and_reset`: one control step, then the envs it ended restart as :meth:`restart`
+      says, in one jitted call with no branch and no host read (:meth:`MjxSim.step_and_reset`).
+
+    All outputs are dicts of torch tensors on ``device`` (zero-copy views of JAX buffers, crossing
+    as three packed arrays: :func:`pack_outputs`): ``lidar [N, B]``, ``goal [N, 2]``,
+    ``velocity [N, 2]``, ``pose [N, 3]`` float32, ``reward [N]``, ``progress [N]``,
+    ``path_length [N]`` float32, ``terminated``, ``truncated``, ``success``, ``collision`` ``[N]``
+    bool, ``step_count [N]`` int32. Call :meth:`reset` (or :meth:`restart` on pool rows) with
+    every env in the mask before the first step.
     """
 
     name = "mjx"
@@ -698,6 +714,7 @@ class MjxBackend:
         self.bucket = reset_bucket(self.num_envs)
         self._step = jax.jit(self._packed_step, donate_argnums=0)
         self._step_and_reset = jax.jit(self._packed_step_and_reset, donate_argnums=0)
+        self._restart = jax.jit(self._packed_restart, donate_argnums=0)
         self._make_pool = jax.jit(self.core.make_pool)
         self._route_fields = jax.jit(self.core.route_fields)
         self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
@@ -707,7 +724,7 @@ class MjxBackend:
         #: route fields of the tasks seen so far (``None``: compute every field at every reset)
         self.route_cache = (jax.device_put(new_route_cache(ROUTE_CACHE_TASKS, route.RASTER_SHAPE), self.jax_device)
                             if self.core.uses_route else None)
-        #: the tasks :meth:`step_and_reset` restarts envs on (:meth:`load_pool`); ``None`` until loaded
+        #: the tasks :meth:`restart` and :meth:`step_and_reset` restart envs on (:meth:`load_pool`); ``None`` until loaded
         self.pool: TaskPool | None = None
         self._own_grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
 
@@ -719,6 +736,10 @@ class MjxBackend:
         state, out, restarted = self.core.step_and_reset(state, pool, action, rows)
         return state, pack_outputs(out), pack_outputs(restarted)
 
+    def _packed_restart(self, state: SimState, pool: TaskPool, mask, rows):
+        state = self.core.restart(state, pool, mask, rows)
+        return state, pack_outputs(self.core.observe(state))
+
     @property
     def grids(self) -> torch.Tensor:
         """``[N, 30, 30]`` bool, each env's task (do not modify it; :meth:`get_state` returns a copy)."""
@@ -729,7 +750,7 @@ class MjxBackend:
         return torch.where((row >= 0)[:, None, None], pooled, self._own_grids)
 
     def load_pool(self, grids: torch.Tensor, check_tasks: bool = True) -> None:
-        """Prepare the tasks ``grids [P, 30, 30]`` bool that :meth:`step_and_reset` restarts envs on.
+        """Prepare the tasks ``grids [P, 30, 30]`` bool that :meth:`restart` and :meth:`step_and_reset` use.
 
         Their slot layouts, start-pose lidar and route fields are computed once here. The tasks must
         fit the scene (checked unless ``check_tasks=False``, as in :meth:`reset`). Loading another
@@ -752,23 +773,38 @@ class MjxBackend:
         self._own_grids = grids
         self.pool = None
 
-    def step_and_reset(self, action: torch.Tensor, rows: torch.Tensor) -> tuple[dict, dict]:
-        """:meth:`step`, then the envs that finished restart on pool tasks ``rows [N]`` (int), in one jitted call.
-
-        Returns ``(step outputs, outputs after the restarts)``, the same keys as :meth:`step`'s
-        (the second with ``reward`` 0). Needs :meth:`load_pool`. ``rows`` is read only where an
-        env finished.
-        """
+    def _check_rows(self, rows: torch.Tensor, method: str) -> jax.Array:
         if self.pool is None:
-            raise TaskError(f"{self.name}.step_and_reset: no task pool; call load_pool first")
-        check_action(action, self.num_envs, self.name)
+            raise TaskError(f"{self.name}.{method}: no task pool; call load_pool first")
         if rows.shape != (self.num_envs,) or rows.dtype not in (torch.int32, torch.int64):
-            raise TaskError(f"{self.name}.step_and_reset: rows must be an int tensor of shape [{self.num_envs}], "
+            raise TaskError(f"{self.name}.{method}: rows must be an int tensor of shape [{self.num_envs}], "
                             f"got {rows.dtype} {list(rows.shape)}")
+        return to_jax(rows.to(self.device, torch.int32))
+
+    def step_and_reset(self, action: torch.Tensor, rows: torch.Tensor) -> tuple[dict, dict]:
+        """:meth:`step`, then the envs that finished restart on pool rows ``rows [N]`` (int; -1: on the same task).
+
+        One jitted call. Returns ``(step outputs, outputs after the restarts)``, the same keys as
+        :meth:`step`'s (the second with ``reward`` 0). Needs :meth:`load_pool`. ``rows`` is read
+        only where an env finished; rows must be below the pool size (not checked: a gather
+        clamps them).
+        """
+        check_action(action, self.num_envs, self.name)
+        jax_rows = self._check_rows(rows, "step_and_reset")
         jax_action = to_jax(action.to(self.device, torch.float32))
-        jax_rows = to_jax(rows.to(self.device, torch.int32))
         self.state, out, restarted = self._step_and_reset(self.state, self.pool, jax_action, jax_rows)
         return unpack_outputs(out), unpack_outputs(restarted)
+
+    def restart(self, mask: torch.Tensor, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Restart envs where ``mask [N]`` on pool rows ``rows [N]`` (int; -1: on the task they are on).
+
+        One jitted call of masked selects, nothing read on the host. Needs :meth:`load_pool`.
+        """
+        if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or tuple(mask.shape) != (self.num_envs,):
+            raise TaskError(f"{self.name}.restart: mask must be a bool tensor of shape [{self.num_envs}]")
+        jax_rows = self._check_rows(rows, "restart")
+        self.state, out = self._restart(self.state, self.pool, to_jax(mask.to(self.device)), jax_rows)
+        return unpack_outputs(out)
 
     def _packed_reset(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
         state, cache, out = self.core.reset_masked(state, cache, mask, grids, bucket)
@@ -788,7 +824,8 @@ class MjxBackend:
         return unpack_outputs(out)
 
     def warmup(self) -> None:
-        """Compile the step and the reset now (the state and the cache's content are left unchanged)."""
+        """Compile the step, the reset and, with a pool, the restarts now (the state and the cache's content are
+        left unchanged)."""
         n = self.num_envs
         nobody = to_jax(torch.zeros(n, dtype=torch.bool, device=self.device))  # resets no env: same cache content
         self.state, self.route_cache, out = self._reset_masked(self.state, self.route_cache, nobody,
@@ -798,9 +835,11 @@ class MjxBackend:
         copy = jax.tree_util.tree_map(jnp.copy, self.state)  # the step donates (consumes) the state it is given
         jax.block_until_ready(self._step(copy, self.pool, action))
         if self.pool is not None:
-            copy = jax.tree_util.tree_map(jnp.copy, self.state)
             rows = jnp.zeros(n, jnp.int32, device=self.jax_device)
+            copy = jax.tree_util.tree_map(jnp.copy, self.state)
             jax.block_until_ready(self._step_and_reset(copy, self.pool, action, rows))
+            copy = jax.tree_util.tree_map(jnp.copy, self.state)
+            jax.block_until_ready(self._restart(copy, self.pool, nobody, rows))
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits."""
@@ -817,15 +856,19 @@ class MjxBackend:
     def get_state(self) -> dict[str, torch.Tensor]:
         """Everything needed to continue bit-identically (copies, safe to keep).
 
-        The route fields and pool rows are not included: they are a function of ``grids``, recomputed
-        by :meth:`set_state` (which gives every env its own copy of its task).
+        The route fields are not included: they are a function of ``grids``, recomputed by
+        :meth:`set_state`.
         """
         d = {k: to_torch(v).clone() for k, v in self.state._asdict().items() if k not in _DERIVED_STATE}
         d["grids"] = self.grids.clone()
         return d
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes)."""
+        """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes).
+
+        An env that was on a pool row stays on it where this backend's pool holds the same task
+        there; otherwise it gets its own copy of its task.
+        """
         check_state_keys(state, self.name)
         fields = {}
         for key, current in self.state._asdict().items():
@@ -841,6 +884,13 @@ class MjxBackend:
             raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
                             f"expected {list(self._own_grids.shape)}")
         fields["route_field"] = self._route_fields(to_jax(grids))
-        fields["pool_row"] = jnp.full(self.num_envs, -1, jnp.int32, device=self.jax_device)
+        row = state["pool_row"].to(self.device, torch.int64)
+        if self.pool is None:
+            row = torch.full_like(row, -1)
+        else:
+            pool_grids = to_torch(self.pool.grids)
+            same = (pool_grids[row.clamp(0, pool_grids.shape[0] - 1)] == grids).flatten(1).all(1)
+            row = torch.where((row >= 0) & (row < pool_grids.shape[0]) & same, row, -1)
+        fields["pool_row"] = jnp.array(to_jax(row.to(torch.int32).contiguous()), copy=True)
         self.state = SimState(**fields)
         self._own_grids = grids

@@ -32,7 +32,7 @@ ROUTE_CACHE_TASKS: int = 1024
 
 _STATE_DTYPES = {"pose": np.float64, "velocity": np.float64, "obstacles": np.float64, "step_count": np.int32,
                  "path_length": np.float64, "start_distance": np.float64, "success": np.bool_,
-                 "collision": np.bool_, "lidar": np.float64}
+                 "collision": np.bool_, "lidar": np.float64, "pool_row": np.int64, "start_lidar": np.float64}
 
 
 class MujocoBackend:
@@ -45,7 +45,10 @@ class MujocoBackend:
         seed: kept for the shared backend signature; the simulation is deterministic.
 
     State is float64 numpy; outputs are float32/bool/int32 CPU torch tensors with the same keys
-    and shapes as ``MjxBackend``.
+    and shapes as ``MjxBackend``, and the same methods (``load_pool``, ``reset``, ``restart``,
+    ``step``, ``step_and_reset``): a restart on a pool row places that task's slots (route fields
+    come from the cache, computed at a task's first use); a restart on the same task (row -1)
+    keeps them and the start lidar.
     """
 
     name = "mujoco"
@@ -86,13 +89,18 @@ class MujocoBackend:
         self.success = np.zeros(n, bool)
         self.collision = np.zeros(n, bool)
         self.lidar = np.zeros((n, b))
+        self.pool_row = np.full(n, -1, np.int64)  # the env's task as a row of the pool; -1: its own
+        self.start_lidar = np.zeros((n, b))  # the lidar at the start pose of the env's task
         self.grids = torch.zeros(n, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool)
+        self.pool: torch.Tensor | None = None  # [P, 30, 30] bool, the tasks of load_pool
+        self._pool_obstacles: np.ndarray | None = None  # [P, K, 2] their slot positions
         self._route_cache: dict[bytes, np.ndarray] = {}
         empty = self._route_fields(self.grids[:1].numpy())
         self.route_field = np.repeat(empty, n, axis=0)
         self._place(np.arange(n))
         for i in range(n):
             self._scan(i)
+        self.start_lidar[:] = self.lidar
 
     def _route_fields(self, grids: np.ndarray) -> np.ndarray:
         """Route distance fields ``[n, H, W]`` float64 of ``grids [n, 30, 30]`` (``[n, 1, 1]`` zeros if unused).
@@ -173,6 +181,27 @@ class MujocoBackend:
             path_length=f32(self.path_length), step_count=torch.as_tensor(self.step_count.copy()),
         )
 
+    def load_pool(self, grids: torch.Tensor, check_tasks: bool = True) -> None:
+        """The tasks ``grids [P, 30, 30]`` bool that :meth:`restart` and :meth:`step_and_reset` restart envs on.
+
+        Loading another pool moves the envs running tasks of the old one onto their own copies.
+        """
+        check_reset_args(torch.ones(grids.shape[0], dtype=torch.bool), grids, grids.shape[0], self.num_slots,
+                         self.name, check_tasks)
+        self.pool_row[:] = -1
+        self.pool = grids.cpu().clone()
+        self._pool_obstacles = mjcf.slot_positions(self.pool.numpy(), self.num_slots)
+
+    def _start(self, envs: np.ndarray) -> None:
+        """Put ``envs`` at the start pose with their counters and outcomes cleared."""
+        self.pose[envs] = [*G.START_XY, G.START_YAW]
+        self.velocity[envs] = 0.0
+        self.step_count[envs] = 0
+        self.path_length[envs] = 0.0
+        self.start_distance[envs] = rules.START_GOAL_DISTANCE
+        self.success[envs] = False
+        self.collision[envs] = False
+
     def reset(self, mask: torch.Tensor, grids: torch.Tensor, check_tasks: bool = True) -> dict[str, torch.Tensor]:
         """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored).
 
@@ -185,17 +214,48 @@ class MujocoBackend:
             self.obstacles[envs] = mjcf.slot_positions(grids[envs].numpy(), self.num_slots)
             self.grids[envs] = grids[envs]
             self.route_field[envs] = self._route_fields(grids[envs].numpy())
-        self.pose[envs] = [*G.START_XY, G.START_YAW]
-        self.velocity[envs] = 0.0
-        self.step_count[envs] = 0
-        self.path_length[envs] = 0.0
-        self.start_distance[envs] = rules.START_GOAL_DISTANCE
-        self.success[envs] = False
-        self.collision[envs] = False
+        self.pool_row[envs] = -1
+        self._start(envs)
         self._place(envs)
         for i in envs:
             self._scan(i)
+        self.start_lidar[envs] = self.lidar[envs]
         return self._outputs()
+
+    def restart(self, mask: torch.Tensor, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Restart envs where ``mask [N]`` on pool rows ``rows [N]`` (int; -1: on the task they are on)."""
+        if self.pool is None:
+            raise TaskError(f"{self.name}.restart: no task pool; call load_pool first")
+        if rows.shape != (self.num_envs,) or rows.dtype not in (torch.int32, torch.int64):
+            raise TaskError(f"{self.name}.restart: rows must be an int tensor of shape [{self.num_envs}], "
+                            f"got {rows.dtype} {list(rows.shape)}")
+        rows = rows.cpu().numpy()
+        envs = np.flatnonzero(mask.cpu().numpy())
+        moved = envs[(rows[envs] >= 0) & (rows[envs] != self.pool_row[envs])]  # onto another task
+        if len(moved):
+            at = rows[moved]
+            self.obstacles[moved] = self._pool_obstacles[at]
+            self.grids[moved] = self.pool[at]
+            self.route_field[moved] = self._route_fields(self.pool[at].numpy())
+            self.pool_row[moved] = at
+            self._place(moved)
+        self._start(envs)
+        for i in moved:
+            self._scan(i)
+        self.start_lidar[moved] = self.lidar[moved]
+        same = np.setdiff1d(envs, moved)  # on the task they were on: its slots are in place
+        self.lidar[same] = self.start_lidar[same]
+        return self._outputs()
+
+    def step_and_reset(self, action: torch.Tensor, rows: torch.Tensor) -> tuple[dict, dict]:
+        """:meth:`step`, then the envs that finished restart on pool rows ``rows [N]`` (-1: on the same task).
+
+        Returns ``(step outputs, outputs after the restarts)`` (the second with ``reward`` 0).
+        """
+        if self.pool is None:
+            raise TaskError(f"{self.name}.step_and_reset: no task pool; call load_pool first")
+        out = self.step(action)
+        return out, self.restart(out["terminated"] | out["truncated"], rows)
 
     def step(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step with ``action [N, 2]`` = commanded (v m/s, w rad/s), clipped to the limits.
@@ -249,4 +309,12 @@ class MujocoBackend:
                             f"expected {list(self.grids.shape)}")
         self.grids = grids
         self.route_field = self._route_fields(grids.numpy())
+        # an env stays on its pool row where this backend's pool holds the same task there
+        row = self.pool_row
+        if self.pool is None:
+            row[:] = -1
+        else:
+            valid = (row >= 0) & (row < len(self.pool))
+            same = valid & (self.pool.numpy()[np.where(valid, row, 0)] == grids.numpy()).reshape(len(row), -1).all(1)
+            row[~same] = -1
         self._place(range(self.num_envs))
