@@ -226,54 +226,100 @@ def test_step_and_maybe_reset_restarts_finished_envs(env):
     assert (env.current_task_index >= 0).all()  # auto-reset gives no task: drawn from the pool
 
 
-def test_step_and_maybe_reset_reads_few_values_on_the_host(env, host_reads):
-    # the action check, TorchRL's any-done test (read twice) and, with a reset, its partial-reset update
-    td = reset_with(env, POOL[[WALL, WALL, WALL]])
-    reads = []
-    for _ in range(30):
-        td["action"] = torch.tensor(FORWARD).expand(N, 2).clone()
-        with host_reads() as counter:
-            step, td = env.step_and_maybe_reset(td)
-        reads.append(counter.count)
-        if step["next", "done"].any():
-            break
-    assert step["next", "done"].all()
-    assert reads[:-1] == [3] * (len(reads) - 1) and reads[-1] == 4
+def test_step_and_maybe_reset_reads_on_the_host_only_the_action_check(env, host_reads):
+    # one backend call per step, restarts or not: no any-done test, no reset merge, no task checks
+    for check, expected in ((True, 1), (False, 0)):
+        env.check_actions = check
+        td = reset_with(env, POOL[[WALL, WALL, EMPTY]])
+        td["task_index"] = torch.tensor([-1, EMPTY, WALL])
+        reads, restarted = [], 0
+        try:
+            for _ in range(30):
+                td["action"] = torch.tensor(FORWARD).expand(N, 2).clone()
+                with host_reads() as counter:
+                    step, td = env.step_and_maybe_reset(td)
+                reads.append(counter.count)
+                restarted += int(step["next", "done"].sum())
+        finally:
+            env.check_actions = True
+        assert restarted >= 2 and reads == [expected] * 30
+
+
+def test_reset_takes_pool_rows_before_grids_and_checks_them(env):
+    tasks = np.zeros_like(POOL[:N])
+    tasks[[0, 1]] = POOL[2]
+    td = env.reset(TensorDict({"task": torch.as_tensor(tasks), "task_index": torch.tensor([WALL, -1, 3])}, [N]))
+    assert env.current_task_index.tolist() == [WALL, -1, 3]
+    assert torch.equal(env.current_tasks, torch.as_tensor(POOL[[WALL, 2, 3]]))
+    assert (td["step_count"] == 0).all()
+    td = env.reset(TensorDict({"_reset": torch.tensor([[False], [True], [False]]),
+                               "task_index": torch.tensor([0, EMPTY, 0])}, [N]))
+    assert env.current_task_index.tolist() == [WALL, EMPTY, 3]  # rows of envs not reset are ignored
+    with pytest.raises(TaskError, match=r"'task_index' of env 2 is 4, beyond the env's task pool of 4 tasks"):
+        env.reset(TensorDict({"task_index": torch.tensor([0, 1, 4])}, [N]))
+    with pytest.raises(TaskError, match="'task_index' must be an int tensor of 3 rows"):
+        env.reset(TensorDict({"task_index": torch.zeros(N)}, [N]))
+
+
+def run_steps(env, td, actions, entries=None):
+    """``step_and_maybe_reset`` over ``actions [T, N, 2]`` (restart entries ``entries [T, N]`` if given)."""
+    out = []
+    for t, action in enumerate(actions):
+        td["action"] = action.clone()
+        if entries is not None:
+            td["task_index"] = entries[t].clone()
+        step, td = env.step_and_maybe_reset(td)
+        out.append((step.clone(), td.clone(), env.current_task_index.clone(), env.current_tasks))
+    return out
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_resets_without_host_reads_give_torchrl_s_results(backend, host_reads):
-    """``host_reads=False`` (a GPU env's resets: no any-done read, a row-wise merge) matches TorchRL's resets.
+def test_step_and_maybe_reset_is_step_step_mdp_and_a_reset_of_the_done_envs(backend):
+    """The one step path (step and restarts in one backend call) gives what TorchRL's ``step``, ``step_mdp``
+    and a reset of the done envs with the same entries give (backend ``step`` and ``restart``/``reset``).
 
-    One task in the pool, so that the two runs draw the same tasks whatever the reset calls.
+    Restart entries: pool rows, and -1 (the same task, here a grid given at the first reset for env 0).
+    Four tasks, a short time limit: envs finish by collision and time limit at different steps.
     """
-    env = BarnNavEnv(num_envs=N, backend=backend, device="cpu", tasks=POOL[[WALL]], seed=0)
-    actions = torch.tensor([[FORWARD[0], 0.0], [1.5, 0.3], [1.0, -0.2]])
-    runs = {}
-    for flag in (True, False):
-        env.host_reads = flag
-        td, steps, reads = env.reset(), [], 0
-        for _ in range(25):
-            td["action"] = actions.clone()
-            with host_reads() as counter:
-                step, td = env.step_and_maybe_reset(td)
-            reads += counter.count
-            steps.append((step.clone(), td.clone()))
-        runs[flag] = steps, reads
-    (torchrl_steps, torchrl_reads), (own_steps, own_reads) = runs[True], runs[False]
-    done = torch.stack([s["next", "done"].reshape(-1) for s, _ in own_steps])
-    assert (done.any(1) & ~done.all(1)).any()  # some steps restart some envs but not all
-    for (a_step, a_next), (b_step, b_next) in zip(torchrl_steps, own_steps):
-        assert (a_step == b_step).all()
-        assert set(a_next.keys()) == set(b_next.keys())
+    sim = SimConfig(time_limit_s=3.0)
+    n, steps = 6, 40
+    env = BarnNavEnv(num_envs=n, backend=backend, device="cpu", tasks=POOL, seed=3, sim=sim)
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    actions = low + (high - low) * torch.rand(steps, n, 2, generator=torch.Generator().manual_seed(1))
+    actions[:, : n // 2] = torch.tensor([high[0, 0], 0.0])  # half the envs drive straight ahead: they crash
+    entries = torch.randint(-1, len(POOL), (steps, n), generator=torch.Generator().manual_seed(2))
+    entries[:, 0] = -1  # env 0 keeps its own task
+    first = torch.zeros(n, 30, 30, dtype=torch.bool)
+    first[0] = torch.as_tensor(scattered(5))
+    start = TensorDict({"task": first, "task_index": torch.tensor([-1, 0, 1, 2, 3, 1])}, [n])
+    fused = run_steps(env, env.reset(start.clone()).exclude("task"), actions, entries)
+    td, unfused = env.reset(start.clone()).exclude("task", "task_index"), []
+    for t in range(steps):
+        td["action"] = actions[t].clone()
+        step = env.step(td)
+        done = step["next", "done"].reshape(n)
+        index = torch.where(entries[t] >= 0, entries[t], env.current_task_index)  # -1: the task it is on
+        own = torch.where((index < 0)[:, None, None], env.current_tasks, torch.zeros_like(first))
+        td = env.step_mdp(step)  # the env's: it keeps the action, as its step_and_maybe_reset does
+        td.update({"_reset": done[:, None], "task_index": index, "task": own & done[:, None, None]})
+        td = env.reset(td).exclude("task", "task_index")
+        unfused.append((step.clone(), td.clone(), env.current_task_index.clone(), env.current_tasks))
+    done = torch.stack([s["next", "done"].reshape(-1) for s, *_ in fused])
+    assert (done.any(1) & ~done.all(1)).sum() >= 3  # restarts of some envs, at several steps
+    assert torch.stack([s["next", "collision"].reshape(-1) for s, *_ in fused]).any()
+    assert torch.stack([s["next", "truncated"].reshape(-1) for s, *_ in fused]).any()
+    assert done[:, 0].any() and (torch.stack([index for *_, index, _ in fused])[:, 0] == -1).all()
+    assert len({int(i) for *_, index, _ in fused for i in index[1:]}) > 1  # restarts on several pool tasks
+    for t, ((a_step, a_next, a_index, a_tasks), (b_step, b_next, b_index, b_tasks)) in enumerate(zip(fused, unfused)):
+        assert_same(a_step.exclude("task_index"), b_step)
         rows = a_step["next", "done"].reshape(-1)
-        for key in a_next.keys():
-            if key == "action":  # only in the input: zeroed on restarted rows (as TorchRL's partial reset does)
-                assert (b_next[key][rows] == 0).all() and torch.equal(b_next[key][~rows], a_next[key][~rows])
-            else:
-                assert torch.equal(a_next[key], b_next[key]), key
-    if backend == "mjx":  # the action check only: no any-done read, no merge reads
-        assert own_reads == 25 and torchrl_reads > own_reads
+        assert torch.equal(a_next["task_index"], entries[t])  # the restart entries are carried as given
+        a_next = a_next.exclude("task_index")
+        assert (a_next["action"][rows] == 0).all()  # zeroed on restarted rows, as TorchRL's partial reset does
+        assert_same(a_next, b_next)
+        assert torch.equal(a_index, b_index) and torch.equal(a_tasks, b_tasks)
+        assert torch.equal(a_tasks[a_index >= 0], torch.as_tensor(POOL)[a_index[a_index >= 0]])
+    assert torch.equal(fused[-1][3][0], first[0])  # env 0 replayed its own task throughout
 
 
 def test_sim_state_resumes_bit_identically(env):
@@ -312,55 +358,6 @@ def test_constructor_errors():
         BarnNavEnv(0, backend="mujoco", tasks=POOL)
     with pytest.raises(ValueError, match="CPU"):
         BarnNavEnv(1, backend="mujoco", device="cuda", tasks=POOL)
-
-
-def test_fused_step_and_reset_matches_the_unfused_path(host_reads):
-    """A GPU env's ``step_and_maybe_reset`` as one backend call (mjx) gives the unfused path's results.
-
-    Four tasks in the pool and a short time limit, so that envs finish by collision and time
-    limit at different steps and restart on drawn tasks; the fused run reads only the action
-    check on the host, and a checkpoint it takes resumes identically.
-    """
-    sim = SimConfig(time_limit_s=3.0)
-    n, steps = 6, 40
-    env = BarnNavEnv(num_envs=n, backend="mjx", device="cpu", tasks=POOL, seed=3, sim=sim)
-    env.host_reads = False  # as on a GPU
-    low, high = env.action_spec.space.low, env.action_spec.space.high
-    actions = low + (high - low) * torch.rand(steps, n, 2, generator=torch.Generator().manual_seed(1))
-    actions[:, : n // 2] = torch.tensor([high[0, 0], 0.0])  # half the envs drive straight ahead: they crash
-    runs = {}
-    for fused in (False, True):
-        env.fused_step_and_reset = fused
-        env.set_seed(3)
-        td, out, reads = env.reset(), [], 0
-        for t in range(steps):
-            if t == steps // 2:
-                state, saved_td = env.get_sim_state(), td.clone()
-            td["action"] = actions[t].clone()
-            with host_reads() as counter:
-                step, td = env.step_and_maybe_reset(td)
-            reads += counter.count
-            out.append((step.clone(), td.clone(), env.current_task_index.clone(), env.current_tasks))
-        runs[fused] = out, reads, state, saved_td
-    (unfused, _, _, _), (fused, fused_reads, state, saved_td) = runs[False], runs[True]
-    done = torch.stack([s["next", "done"].reshape(-1) for s, *_ in fused])
-    assert (done.any(1) & ~done.all(1)).sum() >= 3  # restarts of some envs, at several steps
-    assert torch.stack([s["next", "collision"].reshape(-1) for s, *_ in fused]).any()
-    assert torch.stack([s["next", "truncated"].reshape(-1) for s, *_ in fused]).any()
-    assert len({int(i) for *_, index, _ in fused for i in index}) > 1  # restarts on several pool tasks
-    for (a_step, a_next, a_index, a_tasks), (b_step, b_next, b_index, b_tasks) in zip(unfused, fused):
-        assert_same(a_step, b_step)
-        assert_same(a_next, b_next)
-        assert torch.equal(a_index, b_index) and torch.equal(a_tasks, b_tasks)
-        assert torch.equal(b_tasks[b_index >= 0], torch.as_tensor(POOL)[b_index[b_index >= 0]])
-    assert fused_reads == steps  # the action check, nothing else
-    env.set_sim_state(state)  # taken by the fused run: every env now on its own copy of its task
-    td = saved_td
-    for t in range(steps // 2, steps):
-        td["action"] = actions[t].clone()
-        step, td = env.step_and_maybe_reset(td)
-        assert_same(step, fused[t][0])
-        assert_same(td, fused[t][1])
 
 
 def assert_same(a: TensorDict, b: TensorDict) -> None:

@@ -32,17 +32,30 @@ result: evaluation and curricula read them from the rollout directly.
 Action: ``[N, 2]`` commanded (v m/s, w rad/s), bounded by the
 :class:`~barn_nav.sim.config.SimConfig` limits. Actions outside the spec raise
 ``ValueError`` (there is no silent clipping). Reward ``[N, 1]``; ``done``,
-``terminated`` (goal or collision) and ``truncated`` (time limit) ``[N, 1]``. An env whose
-episode has ended and that is stepped again without a reset stays where it ended: same
-observation and outcomes, ``done`` still set, reward 0 (evaluation steps a batch until every
-env has finished once; the ``mujoco`` backend skips the finished envs' simulation).
+``terminated`` (goal or collision) and ``truncated`` (time limit) ``[N, 1]``.
 
-Reset: the reset tensordict may carry ``_reset`` (``[N, 1]`` bool, which envs
-to reset) and ``task`` (``[N, 30, 30]`` bool). For an env being reset, an
-all-False ``task`` row means "no task given": a task is drawn uniformly from
-``tasks`` with the env's own seeded :class:`torch.Generator`; any other row is
-that env's new task. A task row for an env that is *not* being reset is an
-error.
+Tasks. The env holds a task pool (``tasks``, loaded once into the backend; ``mjx`` prepares
+every task's slot layout, start lidar and route field there). A reset tensordict may carry ``_reset`` (``[N, 1]`` bool,
+which envs to reset), ``task`` (``[N, 30, 30]`` bool) and ``task_index`` (``[N]`` int64, rows of
+the pool). An env being reset starts on pool row ``task_index`` if that is ``>= 0``, else on
+its ``task`` row if that row holds a task (an all-False row means "no task given"), else on a
+task drawn uniformly from the pool with the env's own seeded :class:`torch.Generator`. A
+``task`` row for an env that is *not* being reset is an error; ``task_index`` rows of envs not
+being reset are ignored. A reset with given entries reads one value on the host (its checks).
+
+Stepping, one path. :meth:`~BarnNavEnv.step_and_maybe_reset` steps every env and restarts the
+envs whose episode ended, in one backend call (``step_and_reset``: on ``mjx`` one jitted
+function of masked selects, nothing read on the host but the action check). Where each finished
+env restarts is its input's ``task_index`` (a *restart entry*, given before the step): ``>= 0``
+a pool row, ``-1`` the task it was playing (a task given as a grid stays that env's until it is
+reset onto another); without the entry, a uniform draw from the pool, one per env per call. The
+``"next"`` tensordict holds each finished episode's last step (its outcomes, and the true final
+observation for bootstrapping); the returned one holds the restarted observations, what
+TorchRL's ``step``, ``step_mdp`` and a reset of the done envs give (tested). :meth:`step`
+(TorchRL's, no restart) is the same backend step without the restarts: an env whose episode
+has ended and that is stepped again stays where it ended, same observation and outcomes,
+``done`` still set, reward 0 (evaluation steps a batch until every env has finished once; the
+``mujoco`` backend skips the finished envs' simulation).
 """
 
 from __future__ import annotations
@@ -120,23 +133,18 @@ class BarnNavEnv(EnvBase):
         backend: ``"mjx"`` (JAX, GPU when available) or ``"mujoco"`` (CPU).
         device: torch device of the tensors; defaults to :func:`default_device`.
             The mujoco backend runs on the CPU only.
-        tasks: the task pool resets draw from: a :class:`~barn_nav.maps.TaskSet`,
-            a ``[M, 30, 30]`` bool array/tensor, or ``None`` for the default set's
-            train split.
+        tasks: the task pool: a :class:`~barn_nav.maps.TaskSet`, a ``[M, 30, 30]`` bool
+            array/tensor, or ``None`` for the default set's train split.
         sim: simulation settings (:class:`~barn_nav.sim.config.SimConfig`).
         reward: reward weights (:class:`~barn_nav.sim.config.RewardConfig`).
         seed: seed of the task draws and of the backend.
         check_actions: raise ``ValueError`` on out-of-spec actions (one fused
-            reduction and one host sync per step; turn off for the last few
+            reduction and one host read per step; turn off for the last few
             percent of GPU throughput once a policy is known to be bounded).
 
     Attributes:
-        current_task_index: ``[N]`` int64, each env's index into the task pool,
-            ``-1`` when its task was given in the reset tensordict.
-        host_reads: whether resets read on the host which envs are done (TorchRL's way; on by
-            default on the CPU, off on a GPU: see :meth:`maybe_reset`).
-        fused_step_and_reset: whether :meth:`step_and_maybe_reset` is one backend call when the
-            backend has one (``mjx``) and :attr:`host_reads` is off (see there).
+        current_task_index: ``[N]`` int64, each env's row of the task pool,
+            ``-1`` when its task was given as a grid in a reset tensordict.
     """
 
     batch_locked = True
@@ -166,18 +174,14 @@ class BarnNavEnv(EnvBase):
         self.sim = sim if sim is not None else SimConfig()
         self.reward_config = reward if reward is not None else RewardConfig()
         self.check_actions = bool(check_actions)
-        #: whether resets read on the host, as TorchRL does, which envs are done and whether all
-        #: rows are reset (free on the CPU; on a GPU each read waits for the queued work, so a
-        #: GPU env does without: see :meth:`maybe_reset` and :meth:`_reset_proc_data`)
-        self.host_reads = device.type == "cpu"
-        self.fused_step_and_reset = True
         self.tasks = task_tensor(tasks).to(device)
-        # checked once here, so resets that draw from the pool need no check (no host sync)
+        # checked once here, so restarts on pool rows need no check (no host read)
         check_slot_tasks(torch.ones(len(self.tasks), dtype=torch.bool, device=device), self.tasks,
                          self.sim.max_interior_obstacles, source="the env's task pool")
         self._rng = torch.Generator(device=device)
         self._rng.manual_seed(int(seed))
         self._backend = _make_backend(backend, num_envs, self.sim, self.reward_config, device, int(seed))
+        self._backend.load_pool(self.tasks, check_tasks=False)
         self.current_task_index = torch.full((num_envs,), -1, dtype=torch.int64, device=device)
         self._make_specs()
 
@@ -227,125 +231,53 @@ class BarnNavEnv(EnvBase):
         if seed is not None:
             self._rng.manual_seed(int(seed))
 
+    def _draw(self) -> torch.Tensor:
+        """``[N]`` pool rows drawn uniformly with the env's generator (one per env)."""
+        return torch.randint(len(self.tasks), (self.num_envs,), generator=self._rng, device=self.device)
+
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         n, dev = self.num_envs, self.device
         mask = None if tensordict is None else tensordict.get("_reset", None)
         mask = torch.ones(n, dtype=torch.bool, device=dev) if mask is None else mask.to(dev).reshape(n).bool()
         given = None if tensordict is None else tensordict.get("task", None)
+        index = None if tensordict is None else tensordict.get("task_index", None)
 
-        draw = torch.randint(len(self.tasks), (n,), generator=self._rng, device=dev)
-        new_tasks, new_index = self.tasks[draw], draw
+        rows = self._draw()
+        by_index = torch.zeros(n, dtype=torch.bool, device=dev)
+        has_task = torch.zeros(n, dtype=torch.bool, device=dev)
+        if index is not None:
+            index = self._check_task_index(index)
+            by_index = index >= 0
+            rows = torch.where(by_index, index, rows)
         if given is not None:
             given = self._check_task_rows(given)
             has_task = given.flatten(1).any(1)
+        by_grid = mask & has_task & ~by_index
+        if given is not None or index is not None:  # one host read for every check
             stray = has_task & ~mask  # tasks given for envs that are not being reset
-            misfit = has_task & misfit_slot_tasks(given, self.sim.max_interior_obstacles)  # do not fit the scene
-            if (stray | misfit).any():  # one host sync for both checks
-                if stray.any():
-                    env = int(stray.nonzero()[0, 0])
-                    raise ValueError(f"reset tensordict gives a task for env {env}, which is not being reset")
-                raise_slot_misfit(has_task, given, self.sim.max_interior_obstacles, source="reset 'task'")
-            new_tasks = torch.where(has_task[:, None, None], given, new_tasks)
-            new_index = torch.where(has_task, torch.full_like(draw, -1), draw)
+            misfit = by_grid & misfit_slot_tasks(given, self.sim.max_interior_obstacles) if given is not None \
+                else by_grid
+            beyond = mask & by_index & (rows >= len(self.tasks))
+            flags = torch.stack([stray.any(), misfit.any(), beyond.any(), by_grid.any()]).tolist()
+            if flags[0]:
+                env = int(stray.nonzero()[0, 0])
+                raise ValueError(f"reset tensordict gives a task for env {env}, which is not being reset")
+            if flags[1]:
+                raise_slot_misfit(by_grid, given, self.sim.max_interior_obstacles, source="reset 'task'")
+            if flags[2]:
+                env = int(beyond.nonzero()[0, 0])
+                raise TaskError(f"reset 'task_index' of env {env} is {int(rows[env])}, beyond the env's task pool "
+                                f"of {len(self.tasks)} tasks")
+        out = self._backend.restart(mask & ~by_grid, rows)  # masked selects: no host read
+        if given is not None and flags[3]:
+            out = self._backend.reset(by_grid, given, check_tasks=False)  # reads the rows in its mask only
+        new_index = torch.where(by_grid, torch.full_like(rows, -1), rows)
         self.current_task_index = torch.where(mask, new_index, self.current_task_index)
-
-        out = self._backend.reset(mask, new_tasks, check_tasks=False)  # reads the rows in mask only
         td = self._observation(out)
         false = torch.zeros(n, 1, dtype=torch.bool, device=dev)
         td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return td
-
-    def _reset_check_done(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> None:
-        """Skip TorchRL's check that no env is done after a reset.
-
-        :meth:`_reset` returns ``done``, ``terminated`` and ``truncated`` all False by
-        construction, so the check cannot fail, and it reads each of them on the host: three
-        device syncs per reset on a GPU, that is, per step of ``step_and_maybe_reset``.
-        """
-
-    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
-        """Step, then reset the envs that are done: TorchRL's ``step_and_maybe_reset``.
-
-        With :attr:`fused_step_and_reset` on a backend that has it (``mjx``) and without
-        :attr:`host_reads` (a GPU env), the step and the restarts of the finished envs on tasks
-        drawn from the pool are one jitted backend call with nothing read on the host (the
-        action check aside), and the two tensordicts are built straight from its outputs: the same
-        result as the unfused path (``step``, ``step_mdp``, :meth:`maybe_reset`), tested. The draws
-        are the same too: one per env per call from the env's generator, used where an env
-        finished. Inputs with a ``"next"`` entry or partial steps (``"_step"``) take the unfused path.
-        """
-        if not (self.fused_step_and_reset and not self.host_reads and hasattr(self._backend, "step_and_reset")
-                and "next" not in tensordict.keys() and "_step" not in tensordict.keys()):
-            return super().step_and_maybe_reset(tensordict)
-        if tensordict.device != self.device:
-            tensordict = tensordict.to(self.device)
-        self._assert_tensordict_shape(tensordict)
-        n = self.num_envs
-        action = tensordict.get("action")
-        if self.check_actions:
-            self._check_action(action)
-        rows = torch.randint(len(self.tasks), (n,), generator=self._rng, device=self.device)
-        if self._backend.pool is None:
-            self._backend.load_pool(self.tasks, check_tasks=False)  # checked by __init__
-        stepped, restarted = self._backend.step_and_reset(action, rows)
-        next_td = self._step_proc_data(self._step_output(stepped))
-        tensordict.set("next", next_td)
-        done = next_td.get("done")
-        self.current_task_index = torch.where(done.reshape(n), rows, self.current_task_index)
-        # step_mdp + the reset's merge: what was not an output (the action ...) is zeroed where an env
-        # restarted; the observation is the restarted one (the stepped one elsewhere); no env is done
-        carried = tensordict.exclude("next", *next_td.keys(True, True))
-        for key in carried.keys(True, True):
-            value = carried.get(key)
-            carried.set(key, value.masked_fill(done.reshape(n, *[1] * (value.ndim - 1)), 0))
-        tensordict_ = self._observation(restarted)
-        false = torch.zeros(3, n, 1, dtype=torch.bool, device=self.device)
-        tensordict_.update({"done": false[0], "terminated": false[1], "truncated": false[2]})
-        return tensordict, tensordict_.update(carried)
-
-    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Reset the envs that are done (the ``step_and_maybe_reset`` half after ``step_mdp``).
-
-        Without :attr:`host_reads` (a GPU env) this does not read on the host whether any env
-        is done (TorchRL's ``any_done``, one device sync per step that waits for the step's GPU
-        work): it always resets, with ``_reset`` set to ``done``; a reset of no env changes
-        nothing. With :attr:`host_reads` it is TorchRL's ``maybe_reset``.
-        """
-        if self.host_reads:
-            return super().maybe_reset(tensordict)
-        tensordict.set("_reset", tensordict.get("done").clone())
-        return self.reset(tensordict, select_reset_only=True)
-
-    def _reset_proc_data(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        """Merge a reset's output into the input tensordict on the reset rows.
-
-        With :attr:`host_reads`, TorchRL's merge, which reads ``_reset.all()`` and, for a partial
-        reset, builds its padding value on the host (two device syncs per reset on a GPU).
-        Without, the same merge as TorchRL's partial reset whatever the rows, without host
-        reads: entries of the reset output replace the input's on the reset rows (entries new
-        to the input are zero elsewhere); entries only in the input (e.g. the last ``action``)
-        are zeroed on those rows. (TorchRL's full reset keeps those instead.)
-        """
-        if self.host_reads:
-            return super()._reset_proc_data(tensordict, tensordict_reset)
-        self._complete_done(self.full_done_spec, tensordict_reset)
-        if tensordict is None:
-            return tensordict_reset
-        reset = tensordict.pop("_reset", None)
-        if reset is None:
-            return tensordict.update(tensordict_reset)
-        rows = reset.reshape(self.batch_size)
-        new_keys = set(tensordict_reset.keys(True, True))
-        for key in tensordict.keys(True, True):
-            if key not in new_keys:
-                old = tensordict.get(key)
-                tensordict.set(key, old.masked_fill(rows.reshape(-1, *[1] * (old.ndim - 1)), 0))
-        for key in new_keys:
-            new, old = tensordict_reset.get(key), tensordict.get(key, None)
-            at = rows.reshape(-1, *[1] * (new.ndim - 1))
-            tensordict.set(key, new.masked_fill(~at, 0) if old is None else torch.where(at, new, old))
-        return tensordict
 
     def _check_task_rows(self, task: torch.Tensor) -> torch.Tensor:
         n = self.num_envs
@@ -355,7 +287,51 @@ class BarnNavEnv(EnvBase):
             raise TaskError(f"reset 'task' must be a bool tensor, got dtype {task.dtype}")
         return task.to(self.device)
 
+    def _check_task_index(self, index: torch.Tensor) -> torch.Tensor:
+        n = self.num_envs
+        if index.numel() != n or index.dtype not in (torch.int32, torch.int64):
+            raise TaskError(f"'task_index' must be an int tensor of {n} rows, got {index.dtype} {list(index.shape)}")
+        return index.to(self.device, torch.int64).reshape(n)
+
     # ------------------------------------------------------------------- step
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """Step, then restart the envs that are done, in one backend call (see the module docstring).
+
+        ``tensordict`` holds ``action`` and optionally the restart entry ``task_index`` (``[N]``:
+        ``>= 0`` a pool row, ``-1`` the task the env is on). Returns ``(tensordict with "next",
+        the next step's input)``: the second holds the restarted observations, ``done`` all False,
+        the input's other entries (the action ...) zeroed where an env restarted, as TorchRL's
+        partial reset zeroes them, and ``task_index`` as it was. Nothing is read on the host but
+        the action check's one value.
+        """
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        if tensordict.batch_size != self.batch_size:
+            raise ValueError(f"expected a tensordict of batch size {list(self.batch_size)}, "
+                             f"got {list(tensordict.batch_size)}")
+        n = self.num_envs
+        action = tensordict.get("action")
+        if self.check_actions:
+            self._check_action(action)
+        given = tensordict.get("task_index", None)
+        rows = self._draw() if given is None else self._check_task_index(given)
+        stepped, restarted = self._backend.step_and_reset(action, rows)
+        next_td = self._step_output(stepped)
+        tensordict.set("next", next_td)
+        done = next_td.get("done").reshape(n)
+        self.current_task_index = torch.where(done & (rows >= 0), rows, self.current_task_index)
+        carried = tensordict.exclude("next", "task_index", *next_td.keys(True, True))
+        for key in carried.keys(True, True):
+            value = carried.get(key)
+            carried.set(key, value.masked_fill(done.reshape(n, *[1] * (value.ndim - 1)), 0))
+        out = self._observation(restarted)
+        false = torch.zeros(3, n, 1, dtype=torch.bool, device=self.device)
+        out.update({"done": false[0], "terminated": false[1], "truncated": false[2]})
+        out.update(carried)
+        if given is not None:
+            out.set("task_index", given)
+        return tensordict, out
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
         if self.check_actions:
@@ -381,7 +357,7 @@ class BarnNavEnv(EnvBase):
         if action.shape != (self.num_envs, 2):
             raise ValueError(f"action must have shape [{self.num_envs}, 2], got {list(action.shape)}")
         excess = ((action - self._action_mid).abs() - self._action_half).amax()
-        if not bool(excess <= ACTION_TOLERANCE):  # one reduction, one sync; NaN fails too
+        if not bool(excess <= ACTION_TOLERANCE):  # one reduction, one host read; NaN fails too
             row = ((action - self._action_mid).abs() - self._action_half > ACTION_TOLERANCE) | action.isnan()
             env = int(row.any(1).nonzero()[0, 0])
             low, high = self._action_mid - self._action_half, self._action_mid + self._action_half
