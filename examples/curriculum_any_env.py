@@ -12,6 +12,12 @@ example wires it to the two reusable parts of :mod:`gcl`:
   that proposes targets where the measured regret was high, and the plain
   TensorDict regret functions of :mod:`gcl.regret`.
 
+The loop is a training loop without the learning: iterations of TorchRL's
+``step_and_maybe_reset``, then the curriculum's iteration boundary
+(``CurriculumTransform.end_iteration``: finished tasks to the sampler, the next
+ones out of it) and a TorchRL partial reset of the envs whose slot got a new
+task.
+
 Run: ``python examples/curriculum_any_env.py``.
 """
 
@@ -121,24 +127,34 @@ class GainPolicy(nn.Module):
         return (self.gain[:, None] * observation[:, 1:]).clamp(-1, 1)
 
 
-def main(num_slots: int = 8, steps: int = 300, seed: int = 0) -> dict[str, float]:
-    """Roll the curriculum for ``steps`` steps; returns the mean regret and tasks scored."""
+def main(num_slots: int = 8, steps: int = 300, steps_per_iteration: int = 10, seed: int = 0) -> dict[str, float]:
+    """Roll the curriculum for ``steps`` steps in iterations; returns the mean regret and tasks scored."""
     torch.manual_seed(seed)
     sampler = RegretSeekingSampler(torch.linspace(-1.0, 1.0, 9), seed=seed)
     transform = CurriculumTransform(sampler, num_slots, agents_per_slot=2, task_shape=(1,),
-                                    task_dtype=torch.float32, regret="flexible")
+                                    task_dtype=torch.float32, regret="flexible", index_key=None)
     env = TransformedEnv(GoalReachEnv(2 * num_slots, seed=seed), transform)
     gains = torch.cat([torch.full((num_slots,), 1.5), torch.full((num_slots,), 10.0)])  # student, antagonist
     policy = TensorDictModule(GainPolicy(gains), in_keys=["observation"], out_keys=["action"])
-    env.rollout(steps, policy, break_when_any_done=False)
-    outcomes, given = transform.pop_log()
+    td = env.reset()
+    scored = regret_sum = given = 0.0
+    for _ in range(steps // steps_per_iteration):
+        for _ in range(steps_per_iteration):
+            _, td = env.step_and_maybe_reset(policy(td))
+        _, restart = transform.end_iteration()  # the iteration boundary
+        if restart is not None:  # the slots with a new task start it now
+            td = env.reset(td.set("_reset", restart.unsqueeze(-1)))
+        logs, _ = transform.pop_log()
+        scored += logs.get("tasks_finished", 0.0)
+        regret_sum += logs.get("regret", 0.0) * logs.get("tasks_finished", 0.0)
+        given += logs.get("tasks_given", 0.0)
 
     # regret is a plain TensorDict function too: score two agents' raw returns directly
     stats = TensorDict({"student": episode_stats(torch.tensor([[1.0, 3.0]])),
                         "antagonist": episode_stats(torch.tensor([[4.0, 6.0]]))}, batch_size=[1])
     direct = float(compute_regret(stats, "flexible")["regret"][0])  # 6 - mean(1, 3) = 4
-    result = {"tasks_scored": float(outcomes.batch_size[0]), "mean_regret": float(outcomes["regret"].mean()),
-              "tasks_given": float(given.batch_size[0]), "direct_regret": direct}
+    result = {"tasks_scored": scored, "mean_regret": regret_sum / max(scored, 1.0), "tasks_given": given,
+              "direct_regret": direct}
     for key, value in result.items():
         print(f"{key}: {value:.3f}")
     print("candidate scores:", [round(float(s), 2) for s in sampler.score])

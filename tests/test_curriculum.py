@@ -49,46 +49,82 @@ def reset(transform, envs):
 
 
 # ------------------------------------------------------------------ transform
+class ObservedSampler(UniformTaskSampler):
+    """Uniform draws on the host at iteration boundaries, keeping what ``observe`` was given."""
+
+    draws_on_device = False
+
+    def __init__(self, tasks, seed=0):
+        super().__init__(tasks, seed)
+        self.observed = []
+
+    def observe(self, outcome):
+        self.observed.append(outcome)
+
+
 def test_transform_fills_only_reset_envs():
     transform = CurriculumTransform(UniformTaskSampler(distinct_tasks(50), seed=0), num_slots=3, agents_per_slot=2)
-    first = transform._reset_env_preprocess(None)["task"]  # initial reset: everyone
+    entries = transform._reset_env_preprocess(None)  # initial reset: everyone
+    first = entries["task"]
     assert first.shape == (6, 30, 30) and all(i >= 0 for i in task_ids(first))
     assert torch.equal(first[:3], first[3:])  # student i and antagonist i + M share slot i's task
+    assert entries["task_index"].tolist() == transform.slot_index.repeat(2).tolist()
+    assert task_ids(first[:3]) == transform.slot_index.tolist()  # the rows of the sampler's tasks
     task = reset(transform, [1, 5])
     assert task_ids(task)[0] == -1 and task_ids(task)[2:5] == [-1, -1, -1]
     assert torch.equal(task[1], transform.slot_task[1]) and torch.equal(task[5], transform.slot_task[2])
 
 
-def test_slot_finishes_when_both_agents_played_and_early_finisher_replays():
-    transform = CurriculumTransform(UniformTaskSampler(distinct_tasks(50), seed=0), num_slots=2, agents_per_slot=2)
+def test_slot_finishes_when_both_agents_played_replays_until_the_boundary_and_restarts_there():
+    sampler = ObservedSampler(distinct_tasks(50), seed=0)
+    transform = CurriculumTransform(sampler, num_slots=2, agents_per_slot=2)
     transform._reset_env_preprocess(None)
-    old = transform.slot_task[0].clone()
+    old, generation = transform.slot_task[0].clone(), transform.slot_generation.clone()
     step(transform, [1.0, 0.0, 0.0, 0.0], done_envs=[0])  # student of slot 0 finishes (return 1)
     assert torch.equal(reset(transform, [0])[0], old)  # ... and replays the same task
     step(transform, [3.0, 0.0, 0.0, 0.0], done_envs=[0])  # second student episode (return 3)
-    reset(transform, [0])
-    assert transform.pop_log()[0] is None  # the antagonist has not finished yet
+    assert transform.end_iteration()[1] is None and not sampler.observed  # the antagonist has not finished
+    assert transform.pop_log()[0].get("tasks_finished") is None
     step(transform, [0.0, 0.0, 6.0, 0.0], done_envs=[2])  # antagonist of slot 0 finishes (return 6)
-    outcomes, given = transform.pop_log()
-    assert outcomes["slot"].tolist() == [0]
-    assert outcomes["student", "return_mean"].tolist() == [2.0] and outcomes["student", "episodes"].tolist() == [2]
-    assert outcomes["antagonist", "return_max"].tolist() == [6.0]
-    assert outcomes["regret"].tolist() == [4.0]  # flexible: antagonist max 6 - student mean 2
-    assert given.batch_size[0] == 1  # slot 0's next task was drawn at once
-    assert torch.equal(reset(transform, [2])[2], transform.slot_task[0])  # antagonist picks the new task up
-    # the student is still mid-episode on the old task: that episode does not count for the new one
+    step(transform, [9.0, 0.0, 5.0, 0.0], done_envs=[0, 2])  # replays until the boundary: not scored
+    assert torch.equal(transform.slot_generation, generation) and torch.equal(reset(transform, [0, 2])[2], old)
+    assert transform.restart_index().tolist() == transform.slot_index.repeat(2).tolist()  # the same rows
+    _, restart = transform.end_iteration()
+    assert restart.tolist() == [True, False, True, False]  # slot 0's envs start its next task now
+    (outcome,) = sampler.observed
+    assert outcome["slot"].tolist() == [0] and torch.equal(outcome["task"][0], old)
+    assert outcome["student", "return_mean"].tolist() == [2.0] and outcome["student", "episodes"].tolist() == [2]
+    assert outcome["antagonist", "return_max"].tolist() == [6.0]
+    assert outcome["regret"].tolist() == [4.0]  # flexible: antagonist max 6 - student mean 2
+    logs, given = transform.pop_log()
+    assert logs["tasks_finished"] == 1.0 and logs["student_return"] == 2.0 and logs["regret"] == 4.0
+    assert logs["replay_episodes"] == 2.0 and logs["tasks_given"] == 1.0 and given.shape == (1, 30, 30)
+    assert (transform.slot_generation - generation).tolist() == [1, 0]
+    assert torch.equal(reset(transform, [2])[2], transform.slot_task[0])  # the antagonist picks the new task up
+    # the student, not reset, is still mid-episode on the old task: that episode does not count for the new one
     step(transform, [9.0, 0.0, 0.0, 0.0], done_envs=[0])
     assert transform.episode_count[0].tolist() == [0, 0]
 
 
-def test_single_agent_slots_get_a_new_task_every_episode():
+def test_single_agent_slots_get_a_new_task_every_episode_on_the_device():
     transform = CurriculumTransform(UniformTaskSampler(distinct_tasks(50), seed=0), num_slots=4)
+    assert transform.draws_on_device
     transform._reset_env_preprocess(None)
     before = transform.slot_generation.clone()
     step(transform, [0.5, 0.0, 2.0, 0.0], done_envs=[0, 2])
     assert (transform.slot_generation - before).tolist() == [1, 0, 1, 0]
-    outcomes, _ = transform.pop_log()
-    assert outcomes["student", "return_mean"].tolist() == [0.5, 2.0] and "regret" not in outcomes.keys()
+    assert task_ids(transform.slot_task) == transform.slot_index.tolist()
+    # an env that restarts inside its step: the rows it restarted on become its slot's task
+    rows = transform.restart_index()
+    td = TensorDict({"task_index": rows}, [4])
+    nxt = TensorDict({"reward": torch.ones(4, 1), "done": torch.tensor([[True], [False], [False], [True]])}, [4])
+    transform.record(td, nxt)
+    assert transform.slot_index[[0, 3]].tolist() == rows[[0, 3]].tolist()
+    assert nxt["episode_reward"].reshape(-1).tolist() == [1.0, 1.0, 1.0, 1.0]
+    assert transform.end_iteration()[1] is None  # nothing waits for the boundary
+    logs, given = transform.pop_log()
+    assert logs["tasks_finished"] == 4.0 and logs["student_return"] == pytest.approx((0.5 + 2.0 + 1.0 + 1.0) / 4)
+    assert logs["tasks_given"] == 4.0 and logs["fraction_real"] == 1.0 and given.shape == (3, 30, 30)
 
 
 def test_transform_checks_the_env_batch():
@@ -139,6 +175,18 @@ def test_manual_cl_schedule_is_monotone_easy_to_hard():
     assert set(task_ids(drawn["task"])) == set(drawn["task_index"].tolist())
     sampler.set_progress(1.0)
     assert len(set(sampler.sample(torch.arange(4000))["task_index"].tolist())) == 100
+    sampler.set_progress(0.0)  # the device draws follow the same window
+    assert sampler.draw(2000, torch.device("cpu")).min() >= 80
+
+
+def test_device_draws_resume_with_the_sampler_state():
+    sampler = UniformTaskSampler(distinct_tasks(50), seed=3)
+    sampler.draw(5, torch.device("cpu"))
+    state = sampler.state_dict()
+    expected = sampler.draw(8, torch.device("cpu"))
+    other = UniformTaskSampler(distinct_tasks(50), seed=3)
+    other.load_state_dict(state)
+    assert torch.equal(other.draw(8, torch.device("cpu")), expected)
 
 
 # ------------------------------------------------------------- method factory
@@ -181,14 +229,18 @@ def test_gcl_teacher_state_records_the_task_played(real_tasks):
     transform._reset_env_preprocess(None)
     played = transform.slot_task[1].clone()
     was_real = bool(transform.slot_sample["is_real"][1])
+    assert transform.slot_index[1] == (transform.slot_sample["task_index"][1] if was_real else -1)
     step(transform, [0.0, 4.0, 0.0, 0.0], done_envs=[1])
     step(transform, [0.0, 0.0, 0.0, 7.0], done_envs=[3])
+    assert not teacher.observation(torch.tensor([1])).any()  # observed at the iteration boundary
+    logs, restart = cur.update()
     obs = teacher.observation(torch.tensor([1]))[0]
     assert torch.allclose(obs[:32], cur.decoder.vae.encode(played[None])[0], atol=1e-6)
     assert obs[32].item() == pytest.approx(4.0 / teacher.cfg.return_scale)
-    assert teacher.pending == (0 if was_real else 1)  # real tasks are recorded but not learned from
-    logs = cur.update()
+    # real tasks are recorded but not learned from; the teacher learned before choosing the next task
+    assert logs.get("teacher/transitions", 0.0) == (0.0 if was_real else 1.0) and teacher.pending == 0
     assert logs["curriculum/regret"] == 3.0 and logs["curriculum/tasks_finished"] == 1.0
+    assert restart.tolist() == [False, True, False, True]
     assert 0.0 <= logs["curriculum/fraction_real"] <= 1.0 and logs["curriculum/task_path_length"] >= 10.0
 
 
@@ -230,21 +282,21 @@ def test_curriculum_state_round_trips(real_tasks):
         build_curriculum(method_cfg("clutr"), real_tasks, 2).load_state_dict(state)
 
 
-def test_gcl_curriculum_drives_barn_env(real_tasks):
-    from torchrl.envs import Compose, RewardSum, TransformedEnv
+def test_gcl_curriculum_drives_barn_env_through_torchrl(real_tasks):
+    from torchrl.envs import TransformedEnv
 
     from barn_nav.env import BarnNavEnv
 
     cur = build_curriculum(method_cfg("gcl"), real_tasks, num_slots=2, device="cpu", seed=0)
-    env = TransformedEnv(BarnNavEnv(cur.num_envs, backend="mujoco", tasks=real_tasks, seed=0),
-                         Compose(RewardSum(), cur.transform))
+    env = TransformedEnv(BarnNavEnv(cur.num_envs, backend="mujoco", tasks=real_tasks, seed=0), cur.transform)
     td = env.reset()
-    base = env.base_env
-    assert (base.current_task_index == -1).all()  # every env got its task from the curriculum
-    assert torch.equal(base.current_tasks, cur.transform.slot_task[torch.arange(4) % 2])
+    base, transform = env.base_env, cur.transform
+    # every env got its slot's task: a real one as its pool row, a generated one as a grid (row -1)
+    assert torch.equal(base.current_task_index, transform.slot_index.repeat(2))
+    assert torch.equal(base.current_tasks, transform.slot_task[torch.arange(4) % 2])
     gen = torch.Generator().manual_seed(0)
     for _ in range(10):
         td["action"] = torch.stack(
             [torch.rand(4, generator=gen) * 2.0, torch.rand(4, generator=gen) * 2.0 - 1.0], -1)
         td = env.step_and_maybe_reset(td)[1]
-    assert torch.allclose(cur.transform.episode_return, td["episode_reward"].reshape(-1), atol=1e-4)
+    assert torch.allclose(transform.episode_return, td["episode_reward"].reshape(-1), atol=1e-4)

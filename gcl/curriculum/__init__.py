@@ -14,15 +14,16 @@ Pieces (each usable on its own, with any TorchRL env that takes a task at reset)
 Slots and the batched envs. With ``M`` task slots the trainer runs ``M`` envs
 (no antagonist) or ``2 M`` envs: ``[0, M)`` student, ``[M, 2M)`` antagonist;
 env ``i`` and env ``i + M`` always play slot ``i``'s task (the paper runs 128
-parallel environments, i.e. 64 slots with an antagonist). The teacher acts per
-slot: a slot gets a new task as soon as both its student env and its antagonist
-env have finished at least one episode on the current one (an env that finishes
-first replays the same task meanwhile), so regret always compares the two agents
-on the same task and every slot moves at the pace of its slower episode. The
-teacher learns once per collector iteration (:meth:`Curriculum.update`, after the
-agents' PPO updates) from the teacher steps completed during that iteration, so
-its data is on-policy for the policy that acted and its updates keep pace with
-the student's. See ``docs/gcl.md``.
+parallel environments, i.e. 64 slots with an antagonist). A slot's task is
+finished once both its student env and its antagonist env have finished at least
+one episode on it (an env that finishes first replays the same task meanwhile),
+so regret always compares the two agents on the same task. The teacher acts at
+the iteration boundary (:meth:`Curriculum.update`, once per collector iteration,
+after the agents' PPO updates): the finished tasks update its state, it learns
+from the decisions they complete, then it chooses the finished slots' next tasks,
+which their envs start at once (until then they replay the finished task). Base
+RL and Manual CL draw each episode's task on the device as the episode ends.
+See :mod:`gcl.curriculum.transform` and ``docs/gcl.md``.
 """
 
 from gcl.curriculum.grounded import Curriculum, MethodConfig, build_curriculum

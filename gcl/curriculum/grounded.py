@@ -117,7 +117,7 @@ class Curriculum:
         name: the method's name.
         uses_antagonist: the trainer runs ``2 * num_slots`` envs, ``[0, M)`` student and
             ``[M, 2M)`` antagonist; env ``i`` and ``i + M`` play slot ``i``'s task.
-        transform: the :class:`CurriculumTransform` to append to the env.
+        transform: the :class:`CurriculumTransform` that gives the envs their tasks and scores them.
         sampler: where the tasks come from.
         decoder: the VAE decoder G (teacher methods) or None.
     """
@@ -142,21 +142,23 @@ class Curriculum:
         self.progress = min(max(float(fraction), 0.0), 1.0)
         self.sampler.set_progress(self.progress)
 
-    def update(self) -> dict[str, float]:
-        """Once per collector iteration: the teacher's PPO update and the curriculum's scalars."""
-        logs = dict(self.sampler.update())
-        outcomes, given = self.transform.pop_log()
-        if outcomes is not None:
-            logs["curriculum/tasks_finished"] = float(outcomes.batch_size[0])
-            logs["curriculum/student_return"] = float(outcomes["student", "return_mean"].mean())
-            if self.uses_antagonist:
-                logs["curriculum/antagonist_return"] = float(outcomes["antagonist", "return_mean"].mean())
-                logs["curriculum/regret"] = float(outcomes["regret"].mean())
+    def update(self) -> tuple[dict[str, float], torch.Tensor | None]:
+        """Once per collector iteration (the boundary): the teacher's PPO update, the next tasks, the scalars.
+
+        Returns ``(scalars, envs to restart now)``: :meth:`CurriculumTransform.end_iteration`'s
+        ``[N]`` bool mask of the envs whose slot got its next task (None if none did); the caller
+        resets them onto it.
+        """
+        logs, restart = self.transform.end_iteration()
+        logs = dict(logs)
+        scalars, given = self.transform.pop_log()
+        for key in ("tasks_finished", "student_return", "antagonist_return", "regret", "tasks_given",
+                    "fraction_real", "replay_episodes"):
+            if key in scalars:
+                logs[f"curriculum/{key}"] = scalars[key]
         if given is not None:
-            logs["curriculum/tasks_given"] = float(given.batch_size[0])
-            logs["curriculum/fraction_real"] = float(given["is_real"].float().mean())
-            logs["curriculum/task_density"] = float(interior_density(given["task"]).mean())
-            logs["curriculum/task_path_length"] = self._mean_path_length(given["task"])
+            logs["curriculum/task_density"] = interior_density(given).mean().tolist()
+            logs["curriculum/task_path_length"] = self._mean_path_length(given)
         if isinstance(self.sampler, OrderedTaskSampler):
             logs["curriculum/window_fraction"] = self.sampler.window() / len(self.sampler.order)
         if self.decoder is not None:
@@ -166,7 +168,7 @@ class Curriculum:
             logs["curriculum/decoded"] = float(delta[0])
             logs["curriculum/decode_resampled"] = float(delta[1])
             logs["curriculum/decode_fallback"] = float(delta[2])
-        return logs
+        return logs, restart
 
     def _mean_path_length(self, tasks: torch.Tensor) -> float:
         from barn_nav.maps.paths import shortest_paths
@@ -176,12 +178,13 @@ class Curriculum:
         return float(lengths.mean()) if lengths.size else float("nan")
 
     def snapshot(self, k: int) -> torch.Tensor:
-        """``k`` tasks being played now, ``[k, 30, 30]`` bool: slots ``0, 1, ...`` (cycling).
+        """``k`` tasks being played now, ``[k, 30, 30]`` bool on the host: slots ``0, 1, ...`` (cycling).
 
         Before the first reset the slots are filled by the sampler first.
         """
         self.transform.start()
-        return self.transform.slot_task[torch.arange(k) % self.transform.num_slots].clone()
+        slots = torch.arange(k, device=self.transform.device) % self.transform.num_slots
+        return self.transform.slot_task[slots].cpu()
 
     def state_dict(self) -> dict:
         return {"name": self.name, "progress": self.progress, "sampler": self.sampler.state_dict(),

@@ -1,13 +1,20 @@
 """Task samplers: where each slot's next task comes from.
 
 A sampler answers :meth:`TaskSampler.sample` for a batch of slots with a
-TensorDict ``[k]`` holding ``task [k, *task_shape]``, ``is_real [k]`` bool and
-whatever it needs to learn from the outcome later (a teacher's observation,
+TensorDict ``[k]`` holding ``task [k, *task_shape]``, ``is_real [k]`` bool, for
+a task that is a row of the real tasks its ``task_index [k]`` (-1 otherwise),
+and whatever it needs to learn from the outcome later (a teacher's observation,
 action and log-probability). :class:`~gcl.curriculum.transform.CurriculumTransform`
 keeps that TensorDict with the slot and hands it back to :meth:`TaskSampler.observe`
 once the slot's task is finished, together with the episode statistics
 (``("student", "return_mean")``, ... and ``regret`` when there is an
-antagonist; see :mod:`gcl.regret`).
+antagonist; see :mod:`gcl.regret`). ``sample`` and ``observe`` run on the host,
+at iteration boundaries (:meth:`CurriculumTransform.end_iteration`).
+
+A sampler whose draws need no outcome (:attr:`TaskSampler.draws_on_device`) can
+also :meth:`~TaskSampler.draw` task rows on the env's device: the transform then
+gives a single-agent slot its next task the moment its task is finished, inside
+the collection loop, without the host.
 
 Samplers:
 
@@ -33,9 +40,17 @@ from gcl.vae import TaskDecoder
 class TaskSampler:
     """Interface of a task sampler (subclasses override what they need)."""
 
+    #: whether :meth:`draw` gives tasks on the device (rows of :attr:`tasks`); such a sampler learns nothing
+    #: from outcomes, so its draws can be made the moment a task is finished
+    draws_on_device: bool = False
+
     def sample(self, slots: torch.Tensor) -> TensorDict:
         """Tasks for ``slots [k]`` (long): TensorDict[k] with ``task`` and ``is_real``."""
         raise NotImplementedError
+
+    def draw(self, num: int, device: torch.device) -> torch.Tensor:
+        """``num`` task rows ``[num]`` int64 drawn on ``device`` (``draws_on_device`` samplers)."""
+        raise NotImplementedError(f"{type(self).__name__} does not draw on the device")
 
     def observe(self, outcome: TensorDictBase) -> None:
         """Finished slot tasks: ``outcome [k]`` has ``slot``, ``sample`` (what :meth:`sample` gave) and stats."""
@@ -57,17 +72,33 @@ class TaskSampler:
 class UniformTaskSampler(TaskSampler):
     """Uniform draws (with replacement) from ``tasks [N, *task_shape]``.
 
-    Samples carry ``task_index [k]`` (row in ``tasks``) and ``is_real = True``.
+    Samples carry ``task_index [k]`` (row in ``tasks``) and ``is_real = True``. :meth:`sample` draws
+    with the sampler's CPU generator, :meth:`draw` with a generator of its own on the device
+    (seeded from ``seed`` at its first draw).
     """
+
+    draws_on_device = True
 
     def __init__(self, tasks: torch.Tensor, seed: int = 0):
         if tasks.shape[0] == 0:
             raise ValueError("UniformTaskSampler needs at least one task")
         self.tasks = tasks
+        self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(seed)
+        self.device_generator: torch.Generator | None = None
 
     def _draw(self, k: int, high: int) -> torch.Tensor:
         return torch.randint(high, (k,), generator=self.generator)
+
+    def _on(self, device) -> torch.Generator:
+        """The generator of :meth:`draw` on ``device`` (made at the first draw there)."""
+        device = torch.device(device)
+        if self.device_generator is None or self.device_generator.device != device:
+            self.device_generator = torch.Generator(device=device).manual_seed(self.seed + 1)
+        return self.device_generator
+
+    def draw(self, num: int, device: torch.device) -> torch.Tensor:
+        return torch.randint(self.tasks.shape[0], (num,), generator=self._on(device), device=device)
 
     def sample(self, slots: torch.Tensor) -> TensorDict:
         k = slots.numel()
@@ -76,10 +107,15 @@ class UniformTaskSampler(TaskSampler):
                            "is_real": torch.ones(k, dtype=torch.bool)}, batch_size=[k])
 
     def state_dict(self) -> dict:
-        return {"rng": self.generator.get_state()}
+        device = self.device_generator
+        return {"rng": self.generator.get_state(), "device_rng": None if device is None else
+                (str(device.device), device.get_state())}
 
     def load_state_dict(self, state: dict) -> None:
         self.generator.set_state(state["rng"])
+        if state.get("device_rng") is not None:
+            device, rng = state["device_rng"]
+            self._on(device).set_state(rng)
 
 
 class OrderedTaskSampler(UniformTaskSampler):
@@ -102,6 +138,7 @@ class OrderedTaskSampler(UniformTaskSampler):
         if difficulty.shape != (tasks.shape[0],) or not torch.isfinite(difficulty).all():
             raise ValueError("difficulty must be finite with one value per task")
         self.order = torch.sort(difficulty, stable=True).indices
+        self._order_on = self.order
         self.start_fraction, self.end_fraction = start_fraction, end_fraction
         self.progress = 0.0
 
@@ -120,11 +157,16 @@ class OrderedTaskSampler(UniformTaskSampler):
         return TensorDict({"task": self.tasks[index], "task_index": index,
                            "is_real": torch.ones(k, dtype=torch.bool)}, batch_size=[k])
 
+    def draw(self, num: int, device: torch.device) -> torch.Tensor:
+        if self._order_on.device != torch.device(device):  # a copy of the order where the draws are made
+            self._order_on = self.order.to(device)
+        return self._order_on[torch.randint(self.window(), (num,), generator=self._on(device), device=device)]
+
     def state_dict(self) -> dict:
-        return {"rng": self.generator.get_state(), "progress": self.progress}
+        return {**super().state_dict(), "progress": self.progress}
 
     def load_state_dict(self, state: dict) -> None:
-        self.generator.set_state(state["rng"])
+        super().load_state_dict(state)
         self.progress = float(state["progress"])
 
 
@@ -173,8 +215,8 @@ class EpsilonMixtureSampler(TaskSampler):
     """Grounding: each slot's new task comes from ``real`` with probability ``epsilon``, else ``generated``.
 
     The output has the union of both samplers' keys (rows of the other source
-    zero-filled) and ``is_real`` marks the source (``real`` or not). Outcomes go to both samplers,
-    so the generated-task sampler (the teacher) sees the real tasks too.
+    zero-filled, ``task_index`` -1-filled) and ``is_real`` marks the source (``real`` or not).
+    Outcomes go to both samplers, so the generated-task sampler (the teacher) sees the real tasks too.
     """
 
     def __init__(self, real: TaskSampler, generated: TaskSampler, epsilon: float, seed: int = 0):
@@ -191,7 +233,8 @@ class EpsilonMixtureSampler(TaskSampler):
         for mask, part in parts:
             for key, value in part.items(include_nested=True, leaves_only=True):
                 if key not in out.keys(include_nested=True, leaves_only=True):
-                    out.set(key, torch.zeros((k, *value.shape[1:]), dtype=value.dtype, device=value.device))
+                    fill = -1 if key == "task_index" else 0  # -1: not a row of the real tasks
+                    out.set(key, torch.full((k, *value.shape[1:]), fill, dtype=value.dtype, device=value.device))
                 out.get(key)[mask] = value
         out.set("is_real", use_real)
         return out
