@@ -222,6 +222,9 @@ def run_first_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], 
                        max_steps: int) -> dict[str, torch.Tensor]:
     """Step every env of ``env`` from a reset on ``grids`` until each has finished once.
 
+    TorchRL's ``step`` (no restarts): an env that finished stays where it ended (``BarnNavEnv``; the
+    ``mujoco`` backend skips its simulation) while the others go on.
+
     Args:
         env: a BarnNavEnv (or a TransformedEnv over one) with ``num_envs == len(grids)``.
         policy: maps a tensordict of observations to one with ``action``.
@@ -246,12 +249,11 @@ def run_first_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], 
         live = ~finished
         ret += torch.where(live, nxt["reward"].reshape(n).double(), 0.0)
         done = nxt["done"].reshape(n) & live
-        if done.any():
-            for key, src in (("success", "success"), ("collision", "collision"), ("truncated", "truncated"),
-                             ("progress", "progress"), ("path_length", "path_length"), ("steps", "step_count")):
-                out[key] = torch.where(done, nxt[src].reshape(n).to(out[key].dtype), out[key])
-            finished |= done
-        if bool(finished.all()):
+        for key, src in (("success", "success"), ("collision", "collision"), ("truncated", "truncated"),
+                         ("progress", "progress"), ("path_length", "path_length"), ("steps", "step_count")):
+            out[key] = torch.where(done, nxt[src].reshape(n).to(out[key].dtype), out[key])
+        finished |= done
+        if bool(finished.all()):  # the loop's one host read per step
             break
         td = step_mdp(td)
     if not bool(finished.all()):

@@ -5,19 +5,22 @@
 * the task splits (``train`` minus a fixed 10% ``val``; ``test`` is never trained on),
 * the curriculum (``gcl.curriculum.build_curriculum``) over the training maps,
 * a :class:`~barn_nav.env.BarnNavEnv` of ``M`` student envs (``2M`` with an
-  antagonist: ``[0, M)`` student, ``[M, 2M)`` antagonist) wrapped in a
-  :class:`~torchrl.envs.TransformedEnv` with :class:`~torchrl.envs.RewardSum`
-  (per-episode return) and the curriculum's transform,
-* a TorchRL :class:`~torchrl.collectors.Collector` (``Collector`` is torchrl
-  0.14's name of ``SyncDataCollector``) running the policy of both agents,
+  antagonist: ``[0, M)`` student, ``[M, 2M)`` antagonist) whose task pool is
+  the training maps, driven with the curriculum as a :class:`CurriculumEnv`
+  (the env stack that ``gcl bench env`` times too),
 * a :class:`~gcl.ppo.PPOAgent` per agent, a :class:`~gcl.logging.RunLogger`,
   and a run directory (:mod:`gcl.runs`).
 
-Checkpoints are taken at iteration boundaries and hold everything the next
-iteration depends on: weights, optimisers, shuffling and global RNG states,
-the curriculum, the simulator state (``BarnNavEnv.get_sim_state``) and the
-collector's carried tensordict. On the CPU backend a resumed run therefore
-continues exactly as if it had never stopped. SIGINT/SIGTERM finish the
+Collection is the trainer's own loop over ``CurriculumEnv.step_and_maybe_reset``
+(the policy of both agents, then one env call and the curriculum's device-side
+bookkeeping per step), as TorchRL's ``sota-implementations`` loop over a
+collector; nothing is read on the host during it but the env's action check
+(``env.check_actions``). Checkpoints are taken at iteration boundaries and hold
+everything the next iteration depends on: weights, optimisers, shuffling and
+global RNG states, the curriculum, the simulator state
+(``BarnNavEnv.get_sim_state``) and the carried tensordict (``TensorDict.to_dict``),
+all through public TorchRL and tensordict API. On the CPU backend a resumed run
+therefore continues exactly as if it had never stopped. SIGINT/SIGTERM finish the
 current iteration, save a checkpoint and stop (exit status ``128 + signal``).
 """
 
@@ -35,11 +38,10 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
-from torchrl.collectors import Collector
-from torchrl.envs import Compose, RewardSum, TransformedEnv
-from torchrl.envs.utils import ExplorationType
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import CudaGraphModule, TensorDictModuleBase
+from torchrl import compile_with_warmup
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from gcl.errors import UserError, settings_from_mapping
 from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task_splits
@@ -62,10 +64,10 @@ class CompileConfig:
     Attributes:
         update: compile each agent's PPO minibatch loss, and with it its backward
             (:class:`~gcl.ppo.PPOAgent` ``compile=``).
-        policy: compile the collector's policy (``Collector(compile_policy=...)``).
+        policy: compile the collection policy (as TorchRL's ``Collector(compile_policy=...)``).
         mode: ``torch.compile`` mode (``None``: torch's default; ``"reduce-overhead"`` adds CUDA graphs).
         backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
-        cudagraphs: replay the collector's policy as CUDA graphs (``Collector(cudagraph_policy=True)``);
+        cudagraphs: replay the collection policy as CUDA graphs (as ``Collector(cudagraph_policy=True)``);
             CUDA only.
     """
 
@@ -128,6 +130,16 @@ class SplitPolicy(TensorDictModuleBase):
         return tensordict
 
 
+def collection_policy(policy, compiling: CompileConfig, device: torch.device):
+    """``policy`` as collection calls it: compiled (``compile.policy``, TorchRL's ``compile_with_warmup``) and/or
+    replayed as CUDA graphs (``compile.cudagraphs``, tensordict's ``CudaGraphModule``), as TorchRL's collectors do."""
+    if compiling.policy:
+        policy = compile_with_warmup(policy, warmup=1, **compiling.torch_compile_kwargs())
+    if compiling.cudagraphs:
+        policy = CudaGraphModule(policy, in_keys=[], out_keys=[], device=device)
+    return policy
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
@@ -150,22 +162,107 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+#: the keys of :func:`episode_stats` after ``episodes``, and the ``"next"`` entries they average
+EPISODE_STATS = {"return": "episode_reward", "success": "success", "collision": "collision", "progress": "progress",
+                 "steps": "step_count"}
+
+
 def episode_stats(batch: TensorDictBase) -> dict[str, float]:
-    """Means over the episodes that finished inside a collector batch ``[N, T]`` (NaN if none)."""
+    """Means over the episodes that finished inside a collected batch ``[N, T]`` (NaN if none); one host read."""
     nxt = batch["next"]
     done = nxt["done"].squeeze(-1)
-    count = int(done.sum())
-    stats = {"episodes": float(count)}
-    if count == 0:
-        return {**stats, **{k: math.nan for k in ("return", "success", "collision", "progress", "steps")}}
-    return {
-        **stats,
-        "return": nxt["episode_reward"].squeeze(-1)[done].float().mean().item(),
-        "success": nxt["success"].squeeze(-1)[done].float().mean().item(),
-        "collision": nxt["collision"].squeeze(-1)[done].float().mean().item(),
-        "progress": nxt["progress"].squeeze(-1)[done].float().mean().item(),
-        "steps": nxt["step_count"].squeeze(-1)[done].float().mean().item(),
-    }
+    sums = [torch.where(done, nxt[key].squeeze(-1).double(), 0.0).sum() for key in EPISODE_STATS.values()]
+    count, *sums = torch.stack([done.sum().double(), *sums]).tolist()
+    return {"episodes": count, **{k: (v / count if count else math.nan) for k, v in zip(EPISODE_STATS, sums)}}
+
+
+class CurriculumEnv:
+    """The env stack that training and ``gcl bench env`` step: a ``BarnNavEnv`` whose tasks a curriculum gives.
+
+    Per step, :meth:`step_and_maybe_reset`: one ``BarnNavEnv.step_and_maybe_reset`` (one backend
+    call: the step and the restarts of the envs it ended, each on the pool row of its input's
+    ``task_index``), then the curriculum transform's bookkeeping (:meth:`CurriculumTransform.record`)
+    and the rows the envs restart on at the next step (:meth:`CurriculumTransform.restart_index`),
+    written as the returned tensordict's ``task_index``. All of it tensor ops on the env's device:
+    nothing is read on the host but the env's action check.
+
+    At an iteration boundary, :meth:`end_iteration`: the curriculum's update
+    (:meth:`Curriculum.update`), then a TorchRL reset (``env.reset`` with ``_reset`` and the
+    curriculum's ``task`` / ``task_index``) of the envs whose slot got a new task. The curriculum's
+    real tasks must be the env's task pool, row for row (the trainer builds both from the
+    training split).
+
+    Args:
+        env: the ``BarnNavEnv`` (``num_envs == curriculum.num_envs``).
+        curriculum: a :class:`~gcl.curriculum.Curriculum`; its transform's tables go to the env's device.
+
+    Attributes:
+        td: the carried tensordict (the next step's input), after :meth:`reset`.
+    """
+
+    def __init__(self, env, curriculum):
+        if env.num_envs != curriculum.num_envs:
+            raise ValueError(f"the env has {env.num_envs} envs, the curriculum {curriculum.num_envs}")
+        self.env, self.curriculum, self.transform = env, curriculum, curriculum.transform
+        self.transform.set_device(env.device)
+        self.td: TensorDictBase | None = None
+
+    @property
+    def num_envs(self) -> int:
+        return self.env.num_envs
+
+    def reset(self, envs: torch.Tensor | None = None) -> TensorDictBase:
+        """Start the episodes of every env (or those where ``envs [N]`` bool) on the curriculum's tasks.
+
+        Sets and returns :attr:`td`. A TorchRL reset (a few host reads), once per iteration at most.
+        """
+        n, dev = self.env.num_envs, self.env.device
+        mask = torch.ones(n, dtype=torch.bool, device=dev) if envs is None else envs.to(dev)
+        entries = self.transform.reset_entries(TensorDict({"_reset": mask.unsqueeze(-1)}, batch_size=[n], device=dev))
+        if self.td is None or envs is None:
+            td = self.env.reset(entries)
+        else:
+            td = self.env.reset(self.td.update(entries))
+        td = td.exclude("task", "_reset")
+        self.td = td.set("task_index", self.transform.restart_index())
+        return self.td
+
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """TorchRL's ``step_and_maybe_reset`` of the stack: ``(tensordict with "next", next step's input)``."""
+        tensordict, carried = self.env.step_and_maybe_reset(tensordict)
+        self.transform.record(tensordict, tensordict.get("next"))
+        return tensordict, carried.set("task_index", self.transform.restart_index())
+
+    @torch.no_grad()
+    def collect(self, policy, steps: int) -> TensorDictBase:
+        """``steps`` steps of ``policy`` (sampled actions) from :attr:`td`: the batch ``[N, steps]``."""
+        td, out = self.td, []
+        with set_exploration_type(ExplorationType.RANDOM):
+            for _ in range(steps):
+                acted = policy(td)
+                if acted is not td:
+                    td.update(acted)
+                step, td = self.step_and_maybe_reset(td)
+                out.append(step)
+        self.td = td
+        return torch.stack(out, dim=1)
+
+    def end_iteration(self) -> dict[str, float]:
+        """The curriculum's update at an iteration boundary, and the restart of the envs given new tasks."""
+        logs, restart = self.curriculum.update()
+        if restart is not None:
+            self.reset(restart)
+        return logs
+
+    def state_dict(self) -> dict[str, Any]:
+        """The simulator, the carried tensordict and the curriculum (CPU copies)."""
+        return {"sim": self.env.get_sim_state(), "td": self.td.cpu().to_dict(),
+                "curriculum": self.curriculum.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.curriculum.load_state_dict(state["curriculum"])
+        self.env.set_sim_state(state["sim"])
+        self.td = TensorDict(state["td"], batch_size=self.env.batch_size).to(self.env.device)
 
 
 class Trainer:
@@ -205,32 +302,29 @@ class Trainer:
         self.curriculum = build_curriculum(cfg.method, self.splits["train"], self.num_slots, "cpu", int(cfg.seed))
         self.num_envs = self.num_slots * (2 if self.curriculum.uses_antagonist else 1)
 
-        # env, agents, collector
+        # env stack, agents, policy
         self.base_env = make_base_env(cfg.env, self.num_envs, self.splits["train"].grids, int(cfg.seed),
                                       time_limit_s=cfg.env.get("train_time_limit_s"))
-        self.env = TransformedEnv(self.base_env, Compose(RewardSum(), self.curriculum.transform))
+        self.env = CurriculumEnv(self.base_env, self.curriculum)
         compiling = CompileConfig.from_dict(cfg.get("compile"), self.base_env.device)  # None in runs before it
         update_compile = compiling.torch_compile_kwargs() if compiling.update else None
-        self.student = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed), name="student",
-                                compile=update_compile)
+        self.student = PPOAgent(*make_agent_modules(cfg.model, self.base_env), cfg.ppo, seed=int(cfg.seed),
+                                name="student", compile=update_compile)
         self.antagonist = None
         policy = self.student.actor
         if self.curriculum.uses_antagonist:
-            self.antagonist = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed) + 1,
+            self.antagonist = PPOAgent(*make_agent_modules(cfg.model, self.base_env), cfg.ppo, seed=int(cfg.seed) + 1,
                                        name="antagonist", compile=update_compile)
             policy = SplitPolicy(self.student.actor, self.antagonist.actor, self.num_slots)
         self.frames_per_batch = self.num_envs * int(tcfg.frames_per_env)
-        self.collector = Collector(
-            self.env, policy, frames_per_batch=self.frames_per_batch, total_frames=-1,
-            exploration_type=ExplorationType.RANDOM, trust_policy=True, auto_register_policy_transforms=False,
-            compile_policy=compiling.torch_compile_kwargs() if compiling.policy else None,
-            cudagraph_policy=compiling.cudagraphs,
-        )
+        self.policy = collection_policy(policy, compiling, self.base_env.device)
         self._eval_envs: dict[str, Any] = {}
         self.iteration, self.frames, self.wall_time = 0, 0, 0.0
         self.snapshots_done: list[float] = []
         if state is not None:
             self._restore(state)
+        else:
+            self.env.reset()
         self.logger = RunLogger(self.run.root, cfg.logger, self.run.root.name,
                                 wandb_id=None if state is None else state.get("wandb_id"))
         self.logger.csv.truncate(self.iteration)
@@ -245,10 +339,7 @@ class Trainer:
             "snapshots_done": list(self.snapshots_done),
             "student": self.student.state_dict(),
             "antagonist": None if self.antagonist is None else self.antagonist.state_dict(),
-            "curriculum": self.curriculum.state_dict(),
-            "sim": self.base_env.get_sim_state(),
-            "carrier": self.collector._carrier.clone().cpu(),
-            "traj_pool": self.collector._traj_pool.state_dict(),
+            "env": self.env.state_dict(),
             "rng": rng_state(),
             "wandb_id": self.logger.wandb_id if hasattr(self, "logger") else None,
             "config": OmegaConf.to_container(self.cfg, resolve=True),
@@ -261,10 +352,7 @@ class Trainer:
         self.student.load_state_dict(state["student"])
         if self.antagonist is not None:
             self.antagonist.load_state_dict(state["antagonist"])
-        self.curriculum.load_state_dict(state["curriculum"])
-        self.base_env.set_sim_state(state["sim"])
-        self.collector._carrier.update_(state["carrier"].to(self.collector._carrier.device))
-        self.collector._traj_pool.load_state_dict(state["traj_pool"])
+        self.env.load_state_dict(state["env"])
         set_rng_state(state["rng"])
 
     def save(self) -> Path:
@@ -370,7 +458,9 @@ class Trainer:
         self.curriculum.set_progress(fraction)
         self.student.set_progress(fraction)
         start = time.perf_counter()
-        batch = self.collector.rollout()
+        batch = self.env.collect(self.policy, int(tcfg.frames_per_env))
+        if self.base_env.device.type == "cuda":  # the collection queues its work: wait for it to time it
+            torch.cuda.synchronize(self.base_env.device)
         collect_s = time.perf_counter() - start
         m = self.num_slots
         student_batch = batch[:m] if self.antagonist is not None else batch
@@ -381,7 +471,7 @@ class Trainer:
             scalars.update({f"antagonist/{k}": v for k, v in episode_stats(antagonist_batch).items()})
             scalars.update({f"antagonist/{k}": v for k, v in self.antagonist.update(antagonist_batch).items()})
         update_s = time.perf_counter() - start - collect_s
-        scalars.update({k if "/" in k else f"curriculum/{k}": float(v) for k, v in self.curriculum.update().items()})
+        scalars.update({k if "/" in k else f"curriculum/{k}": float(v) for k, v in self.env.end_iteration().items()})
         curriculum_s = time.perf_counter() - start - collect_s - update_s
         self.iteration += 1
         self.frames += batch.numel()
@@ -400,7 +490,7 @@ class Trainer:
 
     def close(self) -> None:
         self.logger.close()
-        self.collector.shutdown(close_env=True)
+        self.base_env.close()
         for env in self._eval_envs.values():
             env.close()
 

@@ -73,7 +73,7 @@ def test_tiny_run_writes_its_artefacts(taskset_path, tmp_path):
 def test_train_time_limit_shortens_training_episodes_only(taskset_path, tmp_path):
     trainer = Trainer(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "env.train_time_limit_s=0.6"))
     try:
-        batch = trainer.collector.next()  # 12 steps per env: every training episode ends by step 4
+        batch = trainer.env.collect(trainer.policy, 12)  # 12 steps per env: every training episode ends by step 4
         assert int(batch["next", "step_count"].max()) <= 4
         assert trainer.base_env.sim.max_steps == 4
         trainer.evaluate_split("val", max_maps=1)
@@ -83,9 +83,11 @@ def test_train_time_limit_shortens_training_episodes_only(taskset_path, tmp_path
         trainer.close()
 
 
-def test_stopped_and_resumed_run_matches_an_uninterrupted_one(taskset_path, tmp_path):
-    straight, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'a'}"))
-    first, _ = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'b'}"), until=2)
+@pytest.mark.parametrize("method", ["base_rl", "gcl"])
+def test_stopped_and_resumed_run_matches_an_uninterrupted_one(taskset_path, tmp_path, method):
+    """Bit for bit on the CPU: metrics, test evaluation and weights; GCL's teacher, task slots and restarts too."""
+    straight, _ = run(tiny_cfg(taskset_path, f"method={method}", f"run_dir={tmp_path / 'a'}"))
+    first, _ = run(tiny_cfg(taskset_path, f"method={method}", f"run_dir={tmp_path / 'b'}"), until=2)
     assert first.iteration == 2 and not (tmp_path / "b" / "eval").exists()
     resumed, _ = run(compose_config([f"resume={tmp_path / 'b'}"]))
     assert resumed.iteration == 4
@@ -95,11 +97,17 @@ def test_stopped_and_resumed_run_matches_an_uninterrupted_one(taskset_path, tmp_
                 for row in read_metrics(root / "metrics.csv")]
 
     assert comparable(tmp_path / "a") == comparable(tmp_path / "b")
+    assert sum(float(row["curriculum/tasks_finished"] or 0) for row in comparable(tmp_path / "a")) > 0
     eval_a = json.loads((tmp_path / "a" / "eval" / "test.json").read_text())
     eval_b = json.loads((tmp_path / "b" / "eval" / "test.json").read_text())
     assert eval_a == eval_b
     for pa, pb in zip(straight.student.actor.parameters(), resumed.student.actor.parameters()):
         assert torch.equal(pa, pb)
+    if method == "gcl":
+        teacher = lambda t: t.curriculum.sampler.generated.teacher  # noqa: E731
+        for pa, pb in zip(teacher(straight).agent.actor.parameters(), teacher(resumed).agent.actor.parameters()):
+            assert torch.equal(pa, pb)
+        assert torch.equal(straight.curriculum.transform.slot_task, resumed.curriculum.transform.slot_task)
 
 
 def test_existing_run_dir_is_an_error(taskset_path, tmp_path):
