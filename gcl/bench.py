@@ -1,9 +1,11 @@
 """Throughput benchmarks of the BARN environment and of a naive MJX reference.
 
-:func:`bench_env` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API:
-random actions drawn on the env's device inside its action spec (no policy, and
-no host sync: :func:`random_actions`), a loop of ``env.step_and_maybe_reset``
-(``step`` + ``step_mdp`` + auto-reset of finished envs).
+:func:`bench_env` times the env stack that ``gcl train`` collects from
+(:class:`gcl.trainer.CurriculumEnv`, built by :func:`env_stack`): random actions drawn on the
+env's device inside its action spec (no policy, and no host sync: :func:`random_actions`), a
+loop of ``CurriculumEnv.step_and_maybe_reset``: one ``BarnNavEnv.step_and_maybe_reset`` (the
+step and the restarts of the envs it ended, in one backend call) and the Base RL curriculum's
+bookkeeping and task draws on the device, the calls a training step makes.
 
 :func:`bench_reference` times the straightforward way to build the same task in
 MJX: the robot box and the task's cylinders as MJX-native CAPSULE geoms (MJX
@@ -139,10 +141,31 @@ def random_actions(env):
     return draw
 
 
+def env_stack(backend: str = "mjx", num_envs: int = 1024, device=None, seed: int = 0, tasks=None,
+              sim: dict | None = None, check_actions: bool = True):
+    """The env stack of ``gcl train`` (:class:`gcl.trainer.CurriculumEnv`) over a new ``BarnNavEnv``.
+
+    The curriculum is Base RL's (``build_curriculum`` of ``method=base_rl``: a uniform real task
+    per episode, drawn on the device) over the env's task pool; ``sim``:
+    :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults.
+    """
+    from barn_nav.env import BarnNavEnv
+    from barn_nav.maps import TaskSet
+    from barn_nav.sim.config import SimConfig
+    from gcl.curriculum import build_curriculum
+    from gcl.trainer import CurriculumEnv
+
+    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
+                     sim=SimConfig.from_dict(sim), check_actions=check_actions)
+    curriculum = build_curriculum({"name": "base_rl"}, TaskSet.from_grids(env.tasks.cpu().numpy()), num_envs,
+                                  seed=seed)
+    return CurriculumEnv(env, curriculum)
+
+
 def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, device=None, seed: int = 0,
               tasks=None, sim: dict | None = None, warmup_steps: int = WARMUP_STEPS,
               check_actions: bool = True) -> BenchResult:
-    """Time ``BarnNavEnv.step_and_maybe_reset`` with random on-device actions.
+    """Time ``CurriculumEnv.step_and_maybe_reset`` (:func:`env_stack`) with random on-device actions.
 
     Args:
         backend: ``mjx`` or ``mujoco``.
@@ -157,25 +180,20 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
     """
     import torch
 
-    from barn_nav.env import BarnNavEnv
-    from barn_nav.sim.config import SimConfig
-
     torch.manual_seed(seed)
     t0 = time.perf_counter()
-    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
-                     sim=SimConfig.from_dict(sim), check_actions=check_actions)
+    stack = env_stack(backend, num_envs, device, seed, tasks, sim, check_actions)
+    env = stack.env
     dev = env.device
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
     setup_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    td = env.reset()
-    if hasattr(env.sim_backend, "warmup"):  # compile every shape before timing (jitted backends)
-        env.sim_backend.warmup()
+    td = stack.reset()
     actions = random_actions(env)
     td.set("action", actions())
-    _, td = env.step_and_maybe_reset(td)
+    _, td = stack.step_and_maybe_reset(td)  # a step is one call of one shape: compiled here, nothing compiles later
     _sync(dev)
     compile_s = time.perf_counter() - t0
 
@@ -184,7 +202,7 @@ def bench_env(backend: str = "mjx", num_envs: int = 1024, steps: int = 1000, dev
         t0 = time.perf_counter()
         for _ in range(n):
             td.set("action", actions())
-            _, td = env.step_and_maybe_reset(td)
+            _, td = stack.step_and_maybe_reset(td)
         _sync(dev)
         return time.perf_counter() - t0
 
@@ -220,11 +238,12 @@ LIDAR_VARIANTS: tuple[tuple[int, bool, bool, bool], ...] = (
 def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, device=None, seed: int = 0,
                     tasks=None, lidar_variants: bool = False, sim: dict | None = None,
                     check_actions: bool = True) -> list[PartTiming]:
-    """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
+    """Time the parts of a step of the training env stack (:func:`env_stack`) one by one, after warm-up steps.
 
     Each part is called once untimed, then ``reps`` times between device syncs. For every
-    backend: the whole ``step_and_maybe_reset``, ``BarnNavEnv.step`` and the backend's step.
-    For ``mjx`` also: the jitted JAX step, and jitted alone its lidar scan, one
+    backend: the stack's ``step_and_maybe_reset``, the env's, ``BarnNavEnv.step`` and the
+    backend's ``step_and_reset`` and ``step``.
+    For ``mjx`` also: the jitted JAX step (alone and with the restarts), and jitted alone its lidar scan, one
     footprint-collision substep and one route-distance lookup; a partial reset of 1/16 of the
     envs, by the backend and by TorchRL (``env.reset`` with ``_reset`` and their tasks), with
     the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
@@ -238,20 +257,19 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     import torch
     from tensordict import TensorDict
 
-    from barn_nav.env import BarnNavEnv
-    from barn_nav.sim.config import LIDAR_KERNELS, LIDAR_METHODS, SimConfig
+    from barn_nav.sim.config import LIDAR_KERNELS, LIDAR_METHODS
 
     torch.manual_seed(seed)
-    env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
-                     sim=SimConfig.from_dict(sim), check_actions=check_actions)
+    stack = env_stack(backend, num_envs, device, seed, tasks, sim, check_actions)
+    env = stack.env
     dev, sim = env.device, env.sim_backend
-    td = env.reset()
+    td = stack.reset()
     if hasattr(sim, "warmup"):
         sim.warmup()
     actions = random_actions(env)
     for _ in range(20):
         td.set("action", actions())
-        _, td = env.step_and_maybe_reset(td)
+        _, td = stack.step_and_maybe_reset(td)
     action = actions()
     timings: list[PartTiming] = []
 
@@ -268,16 +286,15 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     def full_step():
         nonlocal td
         td.set("action", actions())
-        _, td = env.step_and_maybe_reset(td)
+        _, td = stack.step_and_maybe_reset(td)
         return td
 
-    timed("env.step_and_maybe_reset", full_step)
+    rows = torch.randint(len(env.tasks), (num_envs,), device=dev)
+    timed("stack.step_and_maybe_reset (gcl train's env stack)", full_step)
+    timed("env.step_and_maybe_reset", lambda: env.step_and_maybe_reset(td.clone(False).set("action", action)))
     timed("env.step (no reset)", lambda: env.step(td.clone(False).set("action", action)))
+    timed("backend.step_and_reset", lambda: sim.step_and_reset(action, rows))
     timed("backend.step", lambda: sim.step(action))
-    pooled = getattr(sim, "pool", None) is not None  # the env's step_and_maybe_reset is one fused call
-    if pooled:
-        rows = torch.randint(len(env.tasks), (num_envs,), device=dev)
-        timed("backend.step_and_reset (fused)", lambda: sim.step_and_reset(action, rows))
     if backend == "mjx":
         import jax
 
@@ -286,9 +303,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         jax_action = mjx_mod.to_jax(action.contiguous())
         step = jax.jit(sim._packed_step)  # not donating its state (the backend's step does)
         timed("jitted JAX step", lambda: step(sim.state, sim.pool, jax_action))
-        if pooled:
-            fused, jax_rows = jax.jit(sim._packed_step_and_reset), mjx_mod.to_jax(rows.int())
-            timed("jitted JAX step + restarts on pool tasks", lambda: fused(sim.state, sim.pool, jax_action, jax_rows))
+        fused, jax_rows = jax.jit(sim._packed_step_and_reset), mjx_mod.to_jax(rows.int())
+        timed("jitted JAX step + restarts on pool tasks", lambda: fused(sim.state, sim.pool, jax_action, jax_rows))
         core, state = sim.core, sim.state
         scan, collides, occupancy = jax.jit(core.scan), jax.jit(core.collides), jax.jit(core.occupancy)
         distance = jax.jit(core.route_distance)

@@ -1,4 +1,4 @@
-"""`gcl bench`: the env benchmark runs through the TorchRL API and reports real figures."""
+"""`gcl bench`: the env benchmark steps the training env stack and reports real figures."""
 
 from __future__ import annotations
 
@@ -36,8 +36,10 @@ def test_random_actions_fill_the_action_spec_without_reading_the_device(host_rea
     assert (spread > 0.95).all() and env.action_spec.is_in(actions[0])
 
 
-def test_bench_env_times_each_size_and_the_reference_beside_it(capfd):
-    assert main(["bench", "env", "--backend", "mjx", "--device", "cpu", "--num-envs", "3", "4", "--steps", "2",
+def test_bench_env_times_each_size_and_the_reference_beside_it(capfd, taskset_path):
+    # a small task pool: an mjx env prepares its pool's route fields first (the default's 210 take ~10 s here)
+    assert main(["bench", "env", "--backend", "mjx", "--device", "cpu", "--tasks", str(taskset_path),
+                 "--num-envs", "3", "4", "--steps", "2",
                  "--warmup-steps", "1", "--reference-steps", "1", "--reference-warmup-steps", "0",
                  "--reference-substeps", "1", "--reference-max-envs", "3", "--reference-batch", "2", "--json"]) == 0
     # capfd: what the spawned benchmark processes print (mujoco.mjx does on import) must not reach the JSON
@@ -69,31 +71,25 @@ def test_bench_reference_compiles_its_step_once_and_defaults_to_the_env_substeps
     assert result.substeps == SimConfig().substeps and result.steps_per_s > 0
 
 
-def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
-    assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--num-envs", "4", "--reps", "1",
-                 "--json"]) == 0
+def test_bench_parts_times_each_piece_of_an_mjx_step_and_every_lidar_variant(capsys, taskset_path):
+    assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--tasks", str(taskset_path),
+                 "--num-envs", "4", "--reps", "1", "--lidar-variants", "--json"]) == 0
     parts = {p["part"]: p for p in json.loads(capsys.readouterr().out)}
-    assert {"env.step_and_maybe_reset", "env.step (no reset)", "backend.step", "jitted JAX step",
+    variants = [name for name in parts if name.startswith("  lidar scan, chunk")]
+    assert {"stack.step_and_maybe_reset (gcl train's env stack)", "env.step_and_maybe_reset", "env.step (no reset)",
+            "backend.step_and_reset", "backend.step", "jitted JAX step", "jitted JAX step + restarts on pool tasks",
             "  lidar scan (1 per step; brute, xla)", "  footprint collision (1 of 3 per step; near lattice cells)",
             "  footprint collision against every cylinder", "  lattice occupancy (1 per step)",
             "  route distance lookup (1 of 2 per step)", "backend.reset of 1 envs",
             "env.reset of 1 envs (TorchRL partial reset)", "reset_rows, 4 rows, cached fields", "reset_rows, 4 rows, computed fields",
-            "route cache lookup, 4 rows"} == set(parts)
+            "route cache lookup, 4 rows", "  lidar scan, lattice, xla"} == set(parts) - set(variants)
     assert all(p["ms"] > 0 and p["steps_per_s"] > 0 for p in parts.values())
     # the route field is the expensive part of a reset: cached fields skip it
     assert parts["reset_rows, 4 rows, cached fields"]["ms"] < parts["reset_rows, 4 rows, computed fields"]["ms"]
-
-
-def test_bench_parts_lidar_variants_time_every_layout(capsys):
-    assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--num-envs", "2", "--reps", "1",
-                 "--lidar-variants", "--json"]) == 0
-    parts = {p["part"]: p["ms"] for p in json.loads(capsys.readouterr().out)}
-    variants = [name for name in parts if name.startswith("  lidar scan, chunk")]
-    assert len(variants) == 20 and all(parts[name] > 0 for name in variants)
+    assert len(variants) == 20  # every layout of the brute-force XLA caster (Pallas kernels: on a GPU only)
     assert "  lidar scan, chunk 32, [K, N, B], to fullest" in variants and "  lidar scan, chunk 0, [N, B, K]" in variants
     assert "  lidar scan, chunk 64, [N, B, K], all slots" in variants
     assert "  lidar scan, chunk 32, [K, N, B], to fullest, near root" in variants
-    assert parts["  lidar scan, lattice, xla"] > 0  # the other method (Pallas kernels: on a GPU only)
     assert not any("pallas" in name for name in parts)
 
 
