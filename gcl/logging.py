@@ -14,6 +14,7 @@ run continues with CSV only and a warning.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import importlib.util
 import math
 import os
@@ -21,7 +22,29 @@ import warnings
 from pathlib import Path
 from typing import Any, Mapping
 
+from barn_nav.sim.config import check_fields, setting
 from gcl.runs import write_text_atomic
+
+
+@dataclasses.dataclass(frozen=True)
+class LoggerConfig:
+    """Where a run's metrics go: the ``logger`` config (``configs/logger/{csv,wandb}.yaml`` choose it).
+
+    Attributes:
+        backend: ``csv`` (``metrics.csv`` only) or ``wandb`` (``metrics.csv`` plus W&B through
+            :class:`torchrl.record.loggers.WandbLogger`; without the wandb package: CSV only, with a warning).
+        mode: W&B ``offline`` (written under ``<run_dir>/wandb``; ``wandb sync`` uploads it) or ``online``.
+        project, entity, group: the W&B project, entity (``None``: the account's default) and run group.
+    """
+
+    backend: str = setting("csv", choices=("csv", "wandb"))
+    mode: str = setting("offline", choices=("offline", "online"))
+    project: str = "gcl"
+    entity: str | None = None
+    group: str | None = None
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 class MetricsCSV:
@@ -74,19 +97,17 @@ class RunLogger:
 
     Args:
         run_root: the run directory (``metrics.csv`` and ``wandb/`` go there).
-        cfg: the ``logger`` config: ``backend`` (``csv`` or ``wandb``), and for wandb
-            ``project``, ``entity``, ``mode`` (``offline``/``online``), ``group``.
+        cfg: the logger settings.
         exp_name: the run's name (its directory name).
         wandb_id: the W&B run id to continue (resume), or ``None`` for a new run.
     """
 
-    def __init__(self, run_root: str | os.PathLike, cfg: Mapping[str, Any], exp_name: str,
+    def __init__(self, run_root: str | os.PathLike, cfg: LoggerConfig, exp_name: str,
                  wandb_id: str | None = None):
         self.root = Path(run_root)
         self.csv = MetricsCSV(self.root / "metrics.csv")
         self.wandb = None
-        backend = str(cfg.get("backend", "csv"))
-        if backend == "wandb":
+        if cfg.backend == "wandb":
             self.wandb = _make_wandb(self.root, cfg, exp_name, wandb_id)
 
     @property
@@ -112,19 +133,18 @@ class RunLogger:
             self.wandb = None
 
 
-def _make_wandb(root: Path, cfg: Mapping[str, Any], exp_name: str, wandb_id: str | None):
+def _make_wandb(root: Path, cfg: LoggerConfig, exp_name: str, wandb_id: str | None):
     if importlib.util.find_spec("wandb") is None:
         warnings.warn("logger=wandb but the wandb package is not installed; logging to metrics.csv only",
                       stacklevel=3)
         return None
     from torchrl.record.loggers import WandbLogger
 
-    mode = str(cfg.get("mode", "offline"))
     save_dir = root / "wandb"
     save_dir.mkdir(parents=True, exist_ok=True)
-    kwargs = {k: cfg[k] for k in ("entity", "group") if cfg.get(k)}
+    kwargs = {k: getattr(cfg, k) for k in ("entity", "group") if getattr(cfg, k) is not None}
     return WandbLogger(
-        exp_name=exp_name, offline=mode == "offline", save_dir=str(save_dir), id=wandb_id,
-        project=str(cfg.get("project", "gcl")), log_env_packages=False,
+        exp_name=exp_name, offline=cfg.mode == "offline", save_dir=str(save_dir), id=wandb_id,
+        project=cfg.project, log_env_packages=False,
         resume="allow" if wandb_id else None, **kwargs,
     )

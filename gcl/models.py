@@ -28,7 +28,7 @@ from torch import nn
 from torch.nn import functional as F
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
-from gcl.errors import settings_from_mapping
+from barn_nav.sim.config import SimConfig, check_fields, setting
 
 #: observation keys the networks read, in argument order
 OBS_KEYS: tuple[str, str, str] = ("lidar", "goal", "velocity")
@@ -48,18 +48,16 @@ class ModelConfig:
         init_log_std: initial policy log standard deviation (before the tanh squash).
     """
 
-    lidar_max_range: float = 10.0
-    lidar_pool: int = 4
-    goal_distance_scale: float = 10.0
-    conv_channels: tuple[int, ...] = (16, 32, 32)
-    conv_kernel: int = 5
-    hidden: tuple[int, ...] = (256, 256)
+    lidar_max_range: float = setting(SimConfig.max_range, gt=0)
+    lidar_pool: int = setting(4, ge=1)
+    goal_distance_scale: float = setting(10.0, gt=0)
+    conv_channels: tuple[int, ...] = setting((16, 32, 32), ge=1)
+    conv_kernel: int = setting(5, ge=1)
+    hidden: tuple[int, ...] = setting((256, 256), ge=1)
     init_log_std: float = -0.5
 
-    @classmethod
-    def from_dict(cls, cfg) -> "ModelConfig":
-        """Build from a mapping (e.g. an OmegaConf node); lists become tuples, unknown keys raise."""
-        return cls(**settings_from_mapping(cls, cfg, "model config"))
+    def __post_init__(self):
+        check_fields(self)
 
 
 class NavEncoder(nn.Module):
@@ -139,7 +137,8 @@ def make_agent_modules(cfg, env_specs) -> tuple[ProbabilisticActor, ValueOperato
     """Build a fresh ``(actor, critic)`` pair for an environment.
 
     Args:
-        cfg: a :class:`ModelConfig` or a mapping of its fields.
+        cfg: a :class:`ModelConfig`, or a config node of its fields (a saved run's ``model``,
+            built through :func:`gcl.config.build`).
         env_specs: the environment (anything with ``observation_spec`` and
             ``action_spec``, e.g. a TorchRL env). ``action_spec`` must be bounded
             (its ``low``/``high`` become the TanhNormal bounds and the velocity scale).
@@ -149,7 +148,10 @@ def make_agent_modules(cfg, env_specs) -> tuple[ProbabilisticActor, ValueOperato
         ``critic`` writing ``state_value``, both on the env's device. The two share no
         parameters. The antagonist is built by a second call (independent initial weights).
     """
-    cfg = cfg if isinstance(cfg, ModelConfig) else ModelConfig.from_dict(cfg)
+    if not isinstance(cfg, ModelConfig):
+        from gcl.config import build
+
+        cfg = build(ModelConfig, cfg, "model.")
     action_spec = env_specs.action_spec
     while len(action_spec.shape) > 1:  # drop the env batch dims: one per-env spec [A]
         action_spec = action_spec[0]

@@ -24,7 +24,7 @@ from torchrl import compile_with_warmup
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from gcl.errors import settings_from_mapping
+from barn_nav.sim.config import check_fields, setting
 
 #: loss terms summed into the optimised loss (ClipPPOLoss output keys)
 LOSS_KEYS: tuple[str, ...] = ("loss_objective", "loss_critic", "loss_entropy")
@@ -56,23 +56,21 @@ class PPOConfig:
         anneal_lr: decay the learning rate linearly to 0 over training (``set_progress``).
     """
 
-    lr: float = 3e-4
-    epochs: int = 5
-    minibatch_size: int = 1024
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    entropy_coeff: float = 1e-3
-    critic_coeff: float = 0.5
-    loss_critic_type: str = "l2"
+    lr: float = setting(3e-4, gt=0)
+    epochs: int = setting(5, ge=1)
+    minibatch_size: int = setting(1024, ge=1)
+    gamma: float = setting(0.99, gt=0, le=1)
+    gae_lambda: float = setting(0.95, ge=0, le=1)
+    clip_epsilon: float = setting(0.2, gt=0)
+    entropy_coeff: float = setting(1e-3, ge=0)
+    critic_coeff: float = setting(0.5, ge=0)
+    loss_critic_type: str = setting("l2", choices=("l2", "l1", "smooth_l1"))
     normalize_advantage: bool = True
-    max_grad_norm: float = 1.0
+    max_grad_norm: float = setting(1.0, gt=0)
     anneal_lr: bool = False
 
-    @classmethod
-    def from_dict(cls, cfg) -> "PPOConfig":
-        """Build from a mapping (e.g. an OmegaConf node); unknown keys raise :class:`UserError`."""
-        return cls(**settings_from_mapping(cls, cfg, "ppo config"))
+    def __post_init__(self):
+        check_fields(self)
 
 
 class PPOAgent:
@@ -82,7 +80,7 @@ class PPOAgent:
         actor: a probabilistic actor writing ``action`` and ``action_log_prob``
             (e.g. from :func:`gcl.models.make_agent_modules`).
         critic: a value operator writing ``state_value``.
-        cfg: a :class:`PPOConfig` or a mapping of its fields.
+        cfg: the PPO hyperparameters.
         seed: seed of the minibatch shuffling generator (saved in :meth:`state_dict`).
         name: a label used in error messages (``student``, ``antagonist``, ``teacher``).
         compile: ``None`` (eager), or keyword arguments of :func:`torch.compile` (e.g.
@@ -90,8 +88,8 @@ class PPOAgent:
             compiled one too. The first minibatch runs eagerly (TorchRL's ``compile_with_warmup``).
     """
 
-    def __init__(self, actor, critic, cfg=None, seed: int = 0, name: str = "agent", compile=None):
-        self.cfg = cfg if isinstance(cfg, PPOConfig) else PPOConfig.from_dict(cfg)
+    def __init__(self, actor, critic, cfg: PPOConfig = PPOConfig(), seed: int = 0, name: str = "agent", compile=None):
+        self.cfg = cfg
         self.name = name
         self.actor, self.critic = actor, critic
         self.advantage = GAE(

@@ -38,7 +38,7 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
 
-from gcl.errors import UserError, settings_from_mapping
+from barn_nav.sim.config import check_fields, setting
 from gcl.ppo import PPOAgent, PPOConfig
 
 STATE_KINDS = ("history", "constant")
@@ -57,38 +57,22 @@ class TeacherConfig:
         perf_in_state: ``return`` or ``noise`` (U(0, 1), GCL w/o performance).
         return_scale: the student return is divided by this in the observation.
         hidden: widths of the actor and critic MLPs.
-        init_scale: initial policy standard deviation (1 = the VAE prior's).
-        ppo: PPO hyperparameters of the teacher.
+        init_scale: initial policy standard deviation (1 = the VAE prior's: the teacher starts at
+            N(0, I)).
+        ppo: PPO hyperparameters of the teacher (paper Table I: lr 1e-4, 10 epochs; no entropy bonus).
     """
 
-    history: int = 1
-    state: str = "history"
-    task_in_state: str = "latent"
-    perf_in_state: str = "return"
-    return_scale: float = 1.0
-    hidden: tuple[int, ...] = (128, 128)
-    init_scale: float = 1.0
-    ppo: PPOConfig = PPOConfig(lr=1e-4, epochs=10, minibatch_size=256, gamma=0.99, gae_lambda=0.95,
-                               entropy_coeff=0.0, loss_critic_type="l2")
+    history: int = setting(1, ge=1)
+    state: str = setting("history", choices=STATE_KINDS)
+    task_in_state: str = setting("latent", choices=TASK_IN_STATE)
+    perf_in_state: str = setting("return", choices=PERF_IN_STATE)
+    return_scale: float = setting(1.0, gt=0)
+    hidden: tuple[int, ...] = setting((128, 128), ge=1)
+    init_scale: float = setting(1.0, gt=0)
+    ppo: PPOConfig = PPOConfig(lr=1e-4, epochs=10, minibatch_size=256, entropy_coeff=0.0)
 
     def __post_init__(self):
-        for name, value, allowed in (("state", self.state, STATE_KINDS),
-                                     ("task_in_state", self.task_in_state, TASK_IN_STATE),
-                                     ("perf_in_state", self.perf_in_state, PERF_IN_STATE)):
-            if value not in allowed:
-                raise UserError(f"teacher.{name}: {value!r} is not one of {', '.join(allowed)}")
-        if self.history < 1:
-            raise UserError(f"teacher.history must be >= 1, got {self.history}")
-
-    @classmethod
-    def from_dict(cls, cfg) -> "TeacherConfig":
-        """Build from a mapping (e.g. the ``teacher`` node of a method config); unknown keys raise."""
-        cfg = settings_from_mapping(cls, cfg, "teacher config")
-        if "ppo" in cfg:
-            base = dataclasses.asdict(cls.ppo)
-            base.update(dict(cfg["ppo"]))
-            cfg["ppo"] = PPOConfig.from_dict(base)
-        return cls(**cfg)
+        check_fields(self)
 
 
 class Teacher(nn.Module):

@@ -23,91 +23,35 @@ current iteration, save a checkpoint and stop (exit status ``128 + signal``).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import random
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
-from gcl.errors import UserError, settings_from_mapping
+from gcl.config import CompileConfig, load, to_dict, to_yaml, validate
+from gcl.errors import UserError
 from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task_splits
 from gcl.logging import RunLogger
-from gcl.models import ModelConfig, make_agent_modules
-from gcl.ppo import PPOAgent, PPOConfig, TrainingDiverged
+from gcl.models import make_agent_modules
+from gcl.ppo import PPOAgent, TrainingDiverged
 from gcl.runs import create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta, write_text_atomic
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 #: fractions of training at which pictures of the tasks being trained on are saved
 SNAPSHOT_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class CompileConfig:
-    """``torch.compile`` settings of a run: the ``compile`` config block (as in TorchRL's
-    ``sota-implementations``). Everything is off by default.
-
-    Attributes:
-        update: compile each agent's PPO minibatch loss, and with it its backward
-            (:class:`~gcl.ppo.PPOAgent` ``compile=``).
-        policy: compile the collector's policy (``Collector(compile_policy=...)``).
-        mode: ``torch.compile`` mode (``None``: torch's default; ``"reduce-overhead"`` adds CUDA graphs).
-        backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
-        cudagraphs: replay the collector's policy as CUDA graphs (``Collector(cudagraph_policy=True)``);
-            CUDA only.
-    """
-
-    update: bool = False
-    policy: bool = False
-    mode: str | None = None
-    backend: str = "inductor"
-    cudagraphs: bool = False
-
-    #: the modes ``torch.compile`` takes
-    MODES: ClassVar[tuple[str, ...]] = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
-
-    @classmethod
-    def from_dict(cls, cfg, device: torch.device) -> "CompileConfig":
-        """Build and check a ``compile`` block for a run on ``device``; bad values raise :class:`UserError`."""
-        out = cls(**settings_from_mapping(cls, cfg, "compile config"))
-        if out.mode is not None and out.mode not in cls.MODES:
-            raise UserError(f"compile.mode must be null or one of {', '.join(cls.MODES)}; got {out.mode!r}")
-        backends = torch.compiler.list_backends(exclude_tags=())
-        if out.backend not in backends:
-            raise UserError(f"compile.backend must be one of {', '.join(backends)}; got {out.backend!r}")
-        if out.cudagraphs and torch.device(device).type != "cuda":
-            raise UserError(f"compile.cudagraphs needs a CUDA device; the env runs on {device}")
-        return out
-
-    def torch_compile_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``torch.compile``."""
-        return {"backend": self.backend, **({"mode": self.mode} if self.mode else {})}
-
-
-def check_config(cfg: DictConfig) -> None:
-    """Raise :class:`UserError` (or :class:`~barn_nav.maps.TaskError`) on settings a run would reject
-    once built: the ``ppo``, ``model``, ``compile``, ``env.sim`` and ``env.reward`` blocks."""
-    from barn_nav.env import default_device
-    from barn_nav.sim.config import RewardConfig, SimConfig
-
-    PPOConfig.from_dict(cfg.ppo)
-    ModelConfig.from_dict(cfg.model)
-    SimConfig.from_dict(cfg.env.get("sim"))
-    RewardConfig.from_dict(cfg.env.get("reward"))
-    device = cfg.env.get("device") or default_device(str(cfg.env.backend))
-    CompileConfig.from_dict(cfg.get("compile"), device)
 
 
 class SplitPolicy(TensorDictModuleBase):
@@ -172,54 +116,57 @@ class Trainer:
     """One training run, new or resumed.
 
     Args:
-        cfg: the resolved config (see ``configs/config.yaml``). ``cfg.resume`` set to
-            a run directory continues that run with its own saved config (other
-            settings of ``cfg`` are ignored); otherwise a new run directory is created
-            (``cfg.run_dir`` or ``<runs_root>/<date>_<time>_<method>_s<seed>``).
+        cfg: the composed config (``configs/config.yaml``), checked first
+            (:func:`gcl.config.validate`: a bad value raises before anything is written).
+            ``cfg.resume`` set to a run directory continues that run with its own saved
+            config (other settings of ``cfg`` are ignored); otherwise a new run directory is
+            created (``cfg.run_dir`` or ``<runs_root>/<date>_<time>_<method>_s<seed>``).
+
+    Attributes:
+        cfg: the run's typed config (:class:`gcl.config.Config`).
     """
 
     def __init__(self, cfg: DictConfig):
         self._stop_signal: int | None = None
         state = None
-        if cfg.get("resume"):
+        cfg = validate(cfg)
+        if cfg.resume is not None:
             self.run = open_run_dir(cfg.resume)
-            cfg = OmegaConf.load(self.run.config)
+            cfg = load(self.run.config)
             state = load_checkpoint(self.run.checkpoint)
         else:
-            check_config(cfg)  # before anything is written
-            self.run = create_run_dir(cfg.get("run_dir"), cfg.get("runs_root", "runs"), cfg.method.name, cfg.seed)
-            write_text_atomic(self.run.config, OmegaConf.to_yaml(cfg, resolve=True))
+            self.run = create_run_dir(cfg.run_dir, cfg.runs_root, cfg.method.name, cfg.seed)
+            write_text_atomic(self.run.config, to_yaml(cfg))
             write_meta(self.run, REPO_ROOT)
         self.cfg = cfg
         tcfg = cfg.trainer
-        if tcfg.get("torch_threads"):
-            torch.set_num_threads(int(tcfg.torch_threads))
-        seed_everything(int(cfg.seed))
+        if tcfg.torch_threads is not None:
+            torch.set_num_threads(tcfg.torch_threads)
+        seed_everything(cfg.seed)
 
         # tasks and curriculum
-        self.splits = task_splits(load_taskset(cfg.env.get("taskset")), float(cfg.env.val_fraction),
-                                  int(cfg.env.val_seed))
-        self.num_slots = int(cfg.env.num_envs)
+        self.splits = task_splits(load_taskset(cfg.env.taskset), cfg.env.val_fraction, cfg.env.val_seed)
+        self.num_slots = cfg.env.num_envs
         from gcl.curriculum import build_curriculum
 
-        self.curriculum = build_curriculum(cfg.method, self.splits["train"], self.num_slots, "cpu", int(cfg.seed))
+        self.curriculum = build_curriculum(cfg.method, self.splits["train"], self.num_slots, "cpu", cfg.seed)
         self.num_envs = self.num_slots * (2 if self.curriculum.uses_antagonist else 1)
 
         # env, agents, collector
-        self.base_env = make_base_env(cfg.env, self.num_envs, self.splits["train"].grids, int(cfg.seed),
-                                      time_limit_s=cfg.env.get("train_time_limit_s"))
+        self.base_env = make_base_env(vars(cfg.env), self.num_envs, self.splits["train"].grids, cfg.seed,
+                                      time_limit_s=cfg.env.train_time_limit_s)
         self.env = TransformedEnv(self.base_env, Compose(RewardSum(), self.curriculum.transform))
-        compiling = CompileConfig.from_dict(cfg.get("compile"), self.base_env.device)  # None in runs before it
+        compiling = cfg.compile
         update_compile = compiling.torch_compile_kwargs() if compiling.update else None
-        self.student = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed), name="student",
+        self.student = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=cfg.seed, name="student",
                                 compile=update_compile)
         self.antagonist = None
         policy = self.student.actor
         if self.curriculum.uses_antagonist:
-            self.antagonist = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=int(cfg.seed) + 1,
+            self.antagonist = PPOAgent(*make_agent_modules(cfg.model, self.env), cfg.ppo, seed=cfg.seed + 1,
                                        name="antagonist", compile=update_compile)
             policy = SplitPolicy(self.student.actor, self.antagonist.actor, self.num_slots)
-        self.frames_per_batch = self.num_envs * int(tcfg.frames_per_env)
+        self.frames_per_batch = self.num_envs * tcfg.frames_per_env
         self.collector = Collector(
             self.env, policy, frames_per_batch=self.frames_per_batch, total_frames=-1,
             exploration_type=ExplorationType.RANDOM, trust_policy=True, auto_register_policy_transforms=False,
@@ -251,7 +198,7 @@ class Trainer:
             "traj_pool": self.collector._traj_pool.state_dict(),
             "rng": rng_state(),
             "wandb_id": self.logger.wandb_id if hasattr(self, "logger") else None,
-            "config": OmegaConf.to_container(self.cfg, resolve=True),
+            "config": to_dict(self.cfg),
         }
 
     def _restore(self, state: dict[str, Any]) -> None:
@@ -283,28 +230,27 @@ class Trainer:
         """Deterministic evaluation of the student on ``split`` (``val`` / ``test`` / ``train``)."""
         tasks = self.splits[split]
         if max_maps is not None:
-            tasks = tasks[: int(max_maps)]
+            tasks = tasks[:max_maps]
         key = f"{split}:{len(tasks)}:{episodes_per_map}"
         if key not in self._eval_envs:
-            self._eval_envs[key] = make_base_env(self.cfg.env, len(tasks) * episodes_per_map, tasks.grids,
-                                                 int(self.cfg.seed))
+            self._eval_envs[key] = make_base_env(vars(self.cfg.env), len(tasks) * episodes_per_map, tasks.grids,
+                                                 self.cfg.seed)
         return evaluate(self.student.actor, self._eval_envs[key], tasks, episodes_per_map, split)
 
     # ------------------------------------------------------------------ media
     def progress(self) -> float:
         """Training progress in [0, 1]: iterations done, or wall time spent of ``trainer.time_budget_s``."""
         tcfg = self.cfg.trainer
-        fraction = self.iteration / int(tcfg.iterations)
-        budget = tcfg.get("time_budget_s")
-        if budget:
-            fraction = max(fraction, self.wall_time / float(budget))
+        fraction = self.iteration / tcfg.iterations
+        if tcfg.time_budget_s is not None:
+            fraction = max(fraction, self.wall_time / tcfg.time_budget_s)
         return min(fraction, 1.0)
 
     def _maybe_snapshot(self) -> None:
         fraction = self.progress()
         for mark in SNAPSHOT_FRACTIONS:
             if fraction + 1e-9 >= mark and mark not in self.snapshots_done:
-                grids = self.curriculum.snapshot(int(self.cfg.trainer.snapshot_tasks)).cpu().numpy()
+                grids = self.curriculum.snapshot(self.cfg.trainer.snapshot_tasks).cpu().numpy()
                 path = self.run.media / f"tasks_{int(round(mark * 100)):03d}.png"
                 self.snapshots_done.append(mark)
                 try:
@@ -323,13 +269,13 @@ class Trainer:
         ``trainer.final_test``) and writes ``eval/test.{json,md}``.
         """
         tcfg = self.cfg.trainer
-        total = int(tcfg.iterations)
+        total = tcfg.iterations
         until = total if until is None else min(int(until), total)
         handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         scalars: dict[str, float] = {}
         bar = None
         try:
-            if bool(tcfg.progress_bar):
+            if tcfg.progress_bar:
                 from tqdm.auto import tqdm
 
                 bar = tqdm(total=total, initial=self.iteration, unit="it", dynamic_ncols=True,
@@ -341,7 +287,7 @@ class Trainer:
                     bar.set_postfix(ret=f"{scalars.get('train/return', math.nan):.2f}",
                                     succ=f"{scalars.get('train/success', math.nan):.2f}",
                                     fps=f"{scalars['perf/env_steps_per_s']:.0f}")
-                interval = int(tcfg.checkpoint_interval)
+                interval = tcfg.checkpoint_interval
                 if self._stop_signal is not None or self.iteration == until or self.progress() >= 1.0 or (
                         interval > 0 and self.iteration % interval == 0):
                     self.save()
@@ -356,8 +302,8 @@ class Trainer:
                 bar.close()
             for s, h in handlers.items():
                 signal.signal(s, h)
-        if self._stop_signal is None and self.progress() >= 1.0 and bool(tcfg.final_test):
-            result = self.evaluate_split("test", episodes_per_map=int(tcfg.eval_episodes_per_map))
+        if self._stop_signal is None and self.progress() >= 1.0 and tcfg.final_test:
+            result = self.evaluate_split("test", episodes_per_map=tcfg.eval_episodes_per_map)
             result.save(self.run.eval_dir, "test")
             scalars = {**scalars, **{f"test/{k}": v for k, v in result.summary.items()}}
         return scalars
@@ -365,7 +311,7 @@ class Trainer:
     def iterate(self) -> dict[str, float]:
         """One iteration (collect, PPO update(s), curriculum update, log, periodic eval); its scalars."""
         tcfg = self.cfg.trainer
-        total = int(tcfg.iterations)
+        total = tcfg.iterations
         fraction = self.progress()
         self.curriculum.set_progress(fraction)
         self.student.set_progress(fraction)
@@ -385,9 +331,9 @@ class Trainer:
         curriculum_s = time.perf_counter() - start - collect_s - update_s
         self.iteration += 1
         self.frames += batch.numel()
-        interval = int(tcfg.eval_interval)
+        interval = tcfg.eval_interval
         if interval > 0 and (self.iteration % interval == 0 or self.iteration == total):
-            result = self.evaluate_split("val", tcfg.get("eval_max_maps"), int(tcfg.eval_episodes_per_map))
+            result = self.evaluate_split("val", tcfg.eval_max_maps, tcfg.eval_episodes_per_map)
             scalars.update({f"val/{k}": v for k, v in result.summary.items()})
         iteration_s = time.perf_counter() - start
         self.wall_time += iteration_s

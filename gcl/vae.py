@@ -32,7 +32,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from barn_nav.geometry import GRID_SIZE, WALL_ROWS
-from barn_nav.sim.config import SimConfig
+from barn_nav.sim.config import SimConfig, check_fields, setting
 from gcl.errors import UserError
 
 CHECKPOINT_FORMAT = "gcl.vae/1"
@@ -48,9 +48,12 @@ class VAEConfig:
         min_scale: floor of the posterior standard deviation.
     """
 
-    latent_dim: int = 32
-    channels: tuple[int, int, int] = (32, 64, 64)
-    min_scale: float = 1e-3
+    latent_dim: int = setting(32, ge=1)
+    channels: tuple[int, int, int] = setting((32, 64, 64), ge=1, length=3)
+    min_scale: float = setting(1e-3, gt=0)
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 class _Encoder(nn.Module):
@@ -330,12 +333,15 @@ class VAETrainConfig:
         seed: seeds weights, batching and augmentation.
     """
 
-    epochs: int = 250
-    batch_size: int = 64
-    lr: float = 1e-3
-    beta: float = 1.0
+    epochs: int = setting(250, ge=1)
+    batch_size: int = setting(64, ge=1)
+    lr: float = setting(1e-3, gt=0)
+    beta: float = setting(1.0, ge=0)
     augment: bool = True
-    seed: int = 0
+    seed: int = setting(0, ge=0)
+
+    def __post_init__(self):
+        check_fields(self)
 
 
 def train_vae(grids: np.ndarray, model_cfg: VAEConfig = VAEConfig(),

@@ -1,4 +1,5 @@
-"""``gcl train`` end to end: bad input exits 2 with one line, SIGTERM checkpoints, the smoke preset learns."""
+"""``gcl train`` end to end: bad input exits 2 with one line, a sweep runs its jobs, SIGTERM checkpoints,
+the smoke preset learns. (Every config leaf's bad values: ``tests/test_config.py``.)"""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import time
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from gcl.cli import main as gcl_main
 
@@ -44,6 +46,17 @@ def test_resume_of_a_bad_run_dir_exits_2(capsys, tmp_path):
     assert "no checkpoint" in one_error_line(capsys)
     assert gcl_main(["train", f"resume={tmp_path / 'run'}", "seed=3"]) == 2
     assert "drop the other overrides (seed=3)" in one_error_line(capsys)
+
+
+def test_a_sweep_runs_one_run_per_job(capsys, tmp_path, taskset_path):
+    assert gcl_main(["train", "-m", "seed=0,1", *TINY, "trainer.iterations=1", "trainer.final_test=false",
+                     "trainer.snapshot_tasks=1", f"env.taskset={taskset_path}", f"runs_root={tmp_path}"]) == 0
+    assert "Launching 2 jobs locally" in capsys.readouterr().out
+    runs = sorted(p for p in tmp_path.iterdir() if p.name != "multirun")
+    assert [OmegaConf.load(run / "config.yaml").seed for run in runs] == [0, 1]
+    assert all((run / "checkpoints" / "last.pt").is_file() for run in runs)
+    (sweep,) = (tmp_path / "multirun").iterdir()  # Hydra's record of the sweep
+    assert (sweep / "multirun.yaml").is_file()
 
 
 def test_existing_run_dir_exits_2(capsys, tmp_path, taskset_path):

@@ -8,8 +8,11 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from gcl.curriculum import (CurriculumTransform, EpsilonMixtureSampler, OrderedTaskSampler,
+from barn_nav.sim.config import SettingError
+from gcl.config import compose, validate
+from gcl.curriculum import (CurriculumTransform, EpsilonMixtureSampler, MethodConfig, OrderedTaskSampler,
                             UniformTaskSampler, build_curriculum)
+from gcl.curriculum.grounded import VAEDecoderConfig
 from gcl.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,11 +152,8 @@ def real_tasks():
     return default_taskset().subset("train")
 
 
-def method_cfg(name: str):
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        return compose(overrides=[f"+method={name}"]).method  # the method group alone
+def method_cfg(name: str) -> MethodConfig:
+    return validate(compose([f"method={name}"])).method
 
 
 @pytest.mark.parametrize("name", METHODS)
@@ -203,13 +203,13 @@ def test_gcl_grounding_frequency_end_to_end(real_tasks):
 
 
 def test_bad_method_configs_are_user_errors(real_tasks):
-    with pytest.raises(UserError, match="unknown keys"):
-        build_curriculum({"name": "x", "samplr": "uniform"}, real_tasks, 2)
-    with pytest.raises(UserError, match="needs antagonist"):
-        build_curriculum({"name": "x", "sampler": "teacher"}, real_tasks, 2)
+    with pytest.raises(UserError, match="method.samplr"):
+        compose(["method.samplr=uniform"])
+    with pytest.raises(SettingError, match="needs antagonist"):
+        MethodConfig(name="x", sampler="teacher")
     with pytest.raises(UserError, match="no such VAE checkpoint"):
-        build_curriculum({"name": "x", "sampler": "teacher", "antagonist": True,
-                          "vae": {"checkpoint": "/nonexistent/vae.pt"}}, real_tasks, 2)
+        build_curriculum(MethodConfig(name="x", sampler="teacher", antagonist=True,
+                                      vae=VAEDecoderConfig(checkpoint="/nonexistent/vae.pt")), real_tasks, 2)
 
 
 def test_curriculum_state_round_trips(real_tasks):

@@ -8,11 +8,11 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from gcl.models import make_agent_modules
+from gcl.models import ModelConfig, make_agent_modules
 from gcl.ppo import PPOAgent, PPOConfig, TrainingDiverged
 
 N = 64
-SMALL = {"conv_channels": [4], "hidden": [32]}
+SMALL = ModelConfig(conv_channels=(4,), hidden=(32,))
 
 
 class Specs:

@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 import torch
 
-from gcl.errors import UserError
+from barn_nav.sim.config import SettingError
 from gcl.ppo import PPOConfig
 from gcl.teacher import Teacher, TeacherConfig
 
@@ -88,10 +88,8 @@ def test_update_without_transitions_is_a_no_op_and_state_round_trips():
     assert torch.equal(other.observation(torch.arange(2)), teacher.observation(torch.arange(2)))
 
 
-def test_bad_config_is_a_user_error():
-    with pytest.raises(UserError, match="task_in_state"):
+def test_bad_config_is_a_setting_error():
+    with pytest.raises(SettingError, match="task_in_state"):
         TeacherConfig(task_in_state="nothing")
-    with pytest.raises(UserError, match="unknown keys"):
-        TeacherConfig.from_dict({"histroy": 2})
-    cfg = TeacherConfig.from_dict({"history": 2, "ppo": {"lr": 1e-3}})
+    cfg = TeacherConfig(history=2, ppo=dataclasses.replace(TeacherConfig.ppo, lr=1e-3))
     assert cfg.ppo.lr == 1e-3 and cfg.ppo.epochs == 10 and isinstance(cfg.ppo, PPOConfig)

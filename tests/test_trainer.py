@@ -183,9 +183,9 @@ def test_compiled_update_and_policy_train_like_the_eager_run(taskset_path, tmp_p
 
 
 @pytest.mark.parametrize("override, message", [
-    ("compile.mode=fastest", "compile.mode must be null or one of default, reduce-overhead"),
-    ("compile.backend=nope", "compile.backend must be one of"),
-    ("compile.cudagraphs=true", "compile.cudagraphs needs a CUDA device; the env runs on cpu"),
+    ("compile.mode=fastest", "invalid compile.mode='fastest': must be one of default, reduce-overhead"),
+    ("compile.backend=nope", "invalid compile.backend='nope': must be one of"),
+    ("compile.cudagraphs=true", "invalid compile.cudagraphs=True: needs a CUDA device; the env runs on cpu"),
 ])
 def test_bad_compile_settings_are_clear_errors_and_write_nothing(taskset_path, tmp_path, override, message):
     with pytest.raises(UserError, match=message):

@@ -1,2 +1,1 @@
-# metrics.csv in the run directory only.
-backend: csv
+# metrics.csv in the run directory only (gcl.logging.LoggerConfig's default backend).

@@ -11,7 +11,6 @@ trainer:
   time_budget_s: 540     # 9 minutes of training, then the test-split evaluation
   frames_per_env: 32
   eval_interval: 50
-  eval_max_maps: null
   checkpoint_interval: 50
 ppo:
   minibatch_size: 4096   # 16 minibatches x 5 epochs = 80 gradient steps per 65 k-transition batch

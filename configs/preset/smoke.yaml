@@ -1,16 +1,13 @@
 # @package _global_
-# CPU smoke run: the mujoco backend, 8 envs, 60 iterations: about 100 s on 2 cores including
+# CPU smoke run: the default mujoco backend and 8 envs, 60 iterations: about 100 s on 2 cores including
 # the final evaluation on the 90 test maps. It learns: its navigation progress on the test
 # maps beats a random policy's (docs/training.md). The BARN time limit is cut to 30 s so
 # that evaluation episodes that never reach the goal end sooner (10 m at >= 0.5 m/s fits).
 env:
-  backend: mujoco
-  num_envs: 8
   sim:
     time_limit_s: 30.0
 trainer:
   iterations: 60
-  frames_per_env: 64
   eval_interval: 20
   eval_max_maps: 4
   checkpoint_interval: 20

@@ -1,24 +1,14 @@
 # Task VAE on the real training split (GCL's decoder G): `gcl vae train` (this file is the default)
-# or `gcl vae train --config real train.epochs=300 out=/tmp/vae.pt`.
-data:
-  source: real          # real: the training split of the task set below; generated: barn_nav's generator
-  taskset: null         # a .npz task file (gcl maps ...); null: barn_nav's default task set
-model:
-  latent_dim: 32        # paper Table I
-  channels: [32, 64, 64]
-train:
-  epochs: 250
-  batch_size: 64
-  lr: 1.0e-3
-  beta: 1.0
-  augment: true         # mirror r -> 29 - r, flip c -> 29 - c (both keep start/goal valid)
-  seed: 0
-# match the mean obstacle density of prior decodes to the training tasks' (gcl.vae.calibrate_threshold);
-# false keeps the 0.5 threshold
-calibrate_threshold: true
-eval:
-  num_prior: 512        # prior samples for the density / path-length check
-  seed: 0
-out: assets/vae_real.pt
-# torch.set_num_threads for training (1 is fastest for this small net on a shared CPU); null: torch default
-torch_threads: 1
+# or `gcl vae train train.epochs=300 out=/tmp/vae.pt`. Every key, with its type, default and valid
+# values, is a field of gcl.config.VAERunConfig (stored as the structured config `gcl_vae`), whose
+# defaults are this recipe: the training split of barn_nav's default task set, a 32-d latent
+# (paper Table I), 250 epochs, the decode threshold calibrated to the training tasks' density,
+# the checkpoint written to assets/vae_real.pt.
+defaults:
+  - gcl_vae
+  - _self_
+  - override hydra/output: gcl       # Hydra writes nothing
+  - override hydra/job_logging: stdout
+
+hydra:
+  output_subdir: null

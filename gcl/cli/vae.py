@@ -2,48 +2,35 @@
 
 ::
 
-    gcl vae train [--config real|generated|PATH.yaml] [key=value ...]
+    gcl vae train [--config real|generated|PATH.yaml] [key=value ...] [Hydra's flags]
     gcl vae eval CHECKPOINT [--taskset FILE.npz] [--png OUT.png] [--num-prior N]
 
-``train`` reads ``configs/vae/<config>.yaml`` (default ``real``), applies the
-OmegaConf dot-list overrides (e.g. ``train.epochs=100 out=/tmp/vae.pt``), fits
-the VAE on CPU and writes the checkpoint to ``out``, then prints its quality
-(:func:`gcl.vae.evaluate_vae`). ``eval`` prints the quality of a checkpoint on a
-task set's splits (test: reconstruction, train: the reference distribution)
-and can draw prior samples and latent interpolations to a PNG.
+``train`` is a Hydra app (:func:`train_app`) over ``configs/vae/`` whose root is
+:class:`gcl.config.VAERunConfig`: ``--config NAME`` picks ``configs/vae/<NAME>.yaml`` (default
+``real``; it is Hydra's ``--config-name``, and for a ``PATH.yaml`` its ``--config-dir`` and
+``--config-name``), overrides are Hydra's (``train.epochs=100 out=/tmp/vae.pt``), and ``--cfg job``
+prints the config. It fits the VAE on CPU, writes the checkpoint to ``out`` and prints its quality
+(:func:`gcl.vae.evaluate_vae`). A bad override prints one line ``gcl: error: ...`` (status 2), as
+in ``gcl train``. ``eval`` prints the quality of a checkpoint on a task set's splits (test:
+reconstruction, train: the reference distribution) and can draw prior samples and latent
+interpolations to a PNG.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
+import hydra
 import numpy as np
 import torch
+from omegaconf import DictConfig
 
-from gcl.errors import UserError
-
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "vae"
-
-
-def load_config(name: str, overrides: list[str]):
-    """``configs/vae/<name>.yaml`` (or a yaml path) merged with dot-list ``overrides``."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
-
-    path = Path(name) if name.endswith((".yaml", ".yml")) else CONFIG_DIR / f"{name}.yaml"
-    if not path.is_file():
-        raise UserError(f"{path}: no such VAE config")
-    try:
-        base = OmegaConf.load(path)
-        OmegaConf.set_struct(base, True)
-        return OmegaConf.merge(base, OmegaConf.from_dotlist(overrides))
-    except OmegaConfBaseException as exc:
-        raise UserError(f"{path}: bad override ({str(exc).splitlines()[0]})") from None
-    except ValueError as exc:
-        raise UserError(f"bad override {overrides}: {exc}") from None
+from gcl.config import CONFIG_DIR, VAERunConfig, build, run_app, to_dict
+from gcl.errors import UserError, guarded
 
 
 def _taskset(path):
@@ -57,16 +44,14 @@ def _taskset(path):
 
 
 def training_grids(data) -> np.ndarray:
-    """The VAE's training tasks ``[N, 30, 30]`` for a config's ``data`` node."""
+    """The VAE's training tasks ``[N, 30, 30]`` for a config's ``data`` (:class:`gcl.config.VAEDataConfig`)."""
     if data.source == "real":
         grids = _taskset(data.taskset).subset("train").grids
     elif data.source == "generated":
         from barn_nav.maps.generator import generate_grids
-        from barn_nav.maps.paths import ROUTE_INFLATION
 
-        rng = np.random.default_rng(int(data.seed))
-        inflation = int(data.get("inflation", ROUTE_INFLATION))
-        grids = np.concatenate([generate_grids(rng, int(data.n_per_pair), float(p), int(s), inflation=inflation)
+        rng = np.random.default_rng(data.seed)
+        grids = np.concatenate([generate_grids(rng, data.n_per_pair, p, s, inflation=data.inflation)
                                 for p in data.fill_probs for s in data.smooth_iters])
     else:
         raise UserError(f"vae config: data.source must be real or generated, got {data.source!r}")
@@ -75,38 +60,56 @@ def training_grids(data) -> np.ndarray:
     return grids
 
 
-def _train(args) -> int:
-    from omegaconf import OmegaConf
-
+def train(cfg: VAERunConfig) -> int:
+    """Fit the task VAE of ``cfg``, write its checkpoint and print its quality."""
     from barn_nav.geometry import WALL_ROWS
-    from gcl.vae import (TaskDecoder, VAEConfig, VAETrainConfig, calibrate_threshold, evaluate_vae,
-                         train_vae)
+    from gcl.vae import TaskDecoder, calibrate_threshold, evaluate_vae, train_vae
 
-    cfg = load_config(args.config, args.overrides)
     if cfg.torch_threads is not None:
-        torch.set_num_threads(int(cfg.torch_threads))
-    model_cfg = VAEConfig(latent_dim=int(cfg.model.latent_dim), channels=tuple(cfg.model.channels))
-    train_cfg = VAETrainConfig(**OmegaConf.to_container(cfg.train))
+        torch.set_num_threads(cfg.torch_threads)
     grids = training_grids(cfg.data)
-    print(f"training the task VAE on {len(grids)} {cfg.data.source} tasks for {train_cfg.epochs} epochs")
+    print(f"training the task VAE on {len(grids)} {cfg.data.source} tasks for {cfg.train.epochs} epochs")
     start = time.perf_counter()
-    vae, history = train_vae(grids, model_cfg, train_cfg, log_every=max(1, train_cfg.epochs // 10))
+    vae, history = train_vae(grids, cfg.model, cfg.train, log_every=max(1, cfg.train.epochs // 10))
     seconds = time.perf_counter() - start
     if cfg.calibrate_threshold:
         density = float(np.asarray(grids)[:, WALL_ROWS[0] + 1 : WALL_ROWS[1]].mean())
-        threshold = calibrate_threshold(vae, density, int(cfg.eval.num_prior), int(cfg.eval.seed))
+        threshold = calibrate_threshold(vae, density, cfg.eval.num_prior, cfg.eval.seed)
         print(f"decode threshold {threshold:.3f} (prior density matched to the training tasks' {density:.3f})")
     out = Path(cfg.out)
-    meta = {"config": OmegaConf.to_container(cfg), "train_seconds": round(seconds, 1),
+    meta = {"config": to_dict(cfg), "train_seconds": round(seconds, 1),
             "final_loss": history[-1] if history else {}}
     vae.save(out, grids, meta)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) in {seconds:.0f} s")
     ts = _taskset(cfg.data.taskset)
-    decoder = TaskDecoder(vae, grids, generator=torch.Generator().manual_seed(int(cfg.eval.seed)))
+    decoder = TaskDecoder(vae, grids, generator=torch.Generator().manual_seed(cfg.eval.seed))
     quality = evaluate_vae(decoder, ts.subset("test").grids, ts.subset("train").grids,
-                           int(cfg.eval.num_prior), int(cfg.eval.seed))
+                           cfg.eval.num_prior, cfg.eval.seed)
     print(json.dumps(quality, indent=2))
     return 0
+
+
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR / "vae"), config_name="real")
+def train_app(cfg: DictConfig) -> None:
+    """``gcl vae train``'s job: :func:`train` on the checked config; bad input exits 2 after one line."""
+    status = guarded(lambda: train(build(VAERunConfig, cfg)))
+    if status:
+        sys.exit(status)
+
+
+def hydra_argv(argv: list[str]) -> list[str]:
+    """``gcl vae train``'s arguments as Hydra's: ``--config NAME`` is ``--config-name NAME``, and
+    ``--config PATH.yaml`` is ``--config-dir <its folder> --config-name <its stem>``."""
+    argv = list(argv)
+    if "--config" in argv:
+        at = argv.index("--config")
+        if at + 1 == len(argv):
+            raise UserError("gcl vae train: --config takes a config name or a .yaml path")
+        name = argv[at + 1]
+        path = Path(name)
+        argv[at : at + 2] = (["--config-dir", str(path.resolve().parent), "--config-name", path.stem]
+                             if name.endswith((".yaml", ".yml")) else ["--config-name", name])
+    return argv
 
 
 def draw_samples(decoder, test_grids: np.ndarray, out: Path, num_samples: int = 16, steps: int = 8,
@@ -156,12 +159,11 @@ def _eval(args) -> int:
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["train"]:
+        return run_app(train_app, "gcl vae train", hydra_argv(argv[1:]))
     parser = argparse.ArgumentParser(prog="gcl vae", description="train and evaluate the task VAE")
     sub = parser.add_subparsers(dest="command", required=True)
-    train = sub.add_parser("train", help="train a task VAE and write its checkpoint")
-    train.add_argument("--config", default="real", help="configs/vae/<name>.yaml or a yaml path (default: real)")
-    train.add_argument("overrides", nargs="*", help="key=value overrides (OmegaConf dot-list)")
-    train.set_defaults(run=_train)
+    sub.add_parser("train", help="train a task VAE and write its checkpoint (a Hydra app: gcl vae train --help)")
     ev = sub.add_parser("eval", help="print a checkpoint's quality, optionally draw samples")
     ev.add_argument("checkpoint")
     ev.add_argument("--taskset", default=None, help="task file (.npz); default: the default task set")

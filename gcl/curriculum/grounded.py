@@ -1,8 +1,7 @@
 """Curricula for BARN built from a method config: Base RL, Manual CL, CLUTR, GCL and its ablations.
 
-:func:`build_curriculum` is the trainer's factory. The method node
-(``configs/method/<name>.yaml``) has these keys (all optional except ``name``;
-the defaults are :class:`MethodConfig`'s):
+:func:`build_curriculum` is the trainer's factory. A method is a :class:`MethodConfig`
+(``configs/method/<name>.yaml`` overrides its defaults, which are Base RL's):
 
 ``sampler``
     ``uniform`` (Base RL), ``ordered`` (Manual CL) or ``teacher`` (CLUTR, GCL).
@@ -16,14 +15,15 @@ the defaults are :class:`MethodConfig`'s):
 ``episodes_per_task``
     episodes each agent of a slot plays before the slot's task is scored.
 ``ordered``
-    Manual CL window: ``start_fraction``, ``end_fraction`` of the
-    path-length-sorted training tasks.
+    Manual CL window (:class:`OrderedWindowConfig`): ``start_fraction``, ``end_fraction`` of
+    the path-length-sorted training tasks.
 ``vae``
-    ``checkpoint`` (path; relative paths are tried from the working directory,
-    then from the project root), ``repair_tries``, ``repair_sigma``.
+    the task decoder (:class:`VAEDecoderConfig`): ``checkpoint`` (path; relative paths are
+    tried from the working directory, then from the project root), ``repair_tries``,
+    ``repair_sigma``.
 ``teacher``
-    :class:`gcl.teacher.TeacherConfig` fields (``history``, ``state``,
-    ``task_in_state``, ``perf_in_state``, ``ppo`` ...).
+    :class:`gcl.teacher.TeacherConfig` (``history``, ``state``, ``task_in_state``,
+    ``perf_in_state``, ``ppo`` ...).
 ``log``
     ``path_length_sample``: tasks given per iteration whose shortest path is
     measured for the difficulty log.
@@ -39,6 +39,7 @@ import torch
 
 from barn_nav.geometry import WALL_ROWS
 from barn_nav.maps import TaskError, TaskSet
+from barn_nav.sim.config import SettingError, check_fields, setting
 from gcl.curriculum.samplers import (EpsilonMixtureSampler, OrderedTaskSampler, TaskSampler,
                                      TeacherTaskSampler, UniformTaskSampler)
 from gcl.curriculum.transform import CurriculumTransform
@@ -52,49 +53,63 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclasses.dataclass(frozen=True)
+class OrderedWindowConfig:
+    """Manual CL's easy-to-hard window over the path-length-sorted training tasks
+    (:class:`~gcl.curriculum.samplers.OrderedTaskSampler`): its upper end grows linearly with
+    training progress from ``start_fraction`` to ``end_fraction`` of the sorted list."""
+
+    start_fraction: float = setting(0.2, gt=0, le=1)
+    end_fraction: float = setting(1.0, gt=0, le=1)
+
+    def __post_init__(self):
+        check_fields(self)
+        if self.end_fraction < self.start_fraction:
+            raise SettingError("end_fraction", self.end_fraction, f"must be >= start_fraction ({self.start_fraction})")
+
+
+@dataclasses.dataclass(frozen=True)
+class VAEDecoderConfig:
+    """The task VAE the teacher's latents are decoded by, and how invalid decodes are repaired
+    (:class:`gcl.vae.DecodeConfig`, whose defaults these are)."""
+
+    checkpoint: str = "assets/vae_real.pt"
+    repair_tries: int = setting(DecodeConfig.repair_tries, ge=0)
+    repair_sigma: float = setting(DecodeConfig.repair_sigma, gt=0)
+
+    def __post_init__(self):
+        check_fields(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class CurriculumLogConfig:
+    """What the curriculum measures for its log: ``path_length_sample`` tasks given per iteration
+    whose shortest path is computed."""
+
+    path_length_sample: int = setting(16, ge=1)
+
+    def __post_init__(self):
+        check_fields(self)
+
+
+@dataclasses.dataclass(frozen=True)
 class MethodConfig:
-    """A curriculum method (see the module docstring for the meaning of each key)."""
+    """A curriculum method (see the module docstring for the meaning of each key); the defaults are Base RL."""
 
     name: str = "base_rl"
-    sampler: str = "uniform"
+    sampler: str = setting("uniform", choices=SAMPLERS)
     antagonist: bool = False
-    epsilon: float = 0.0
-    regret: str = "flexible"
-    episodes_per_task: int = 1
-    ordered: dict = dataclasses.field(default_factory=lambda: {"start_fraction": 0.2, "end_fraction": 1.0})
-    vae: dict = dataclasses.field(default_factory=lambda: {"checkpoint": "assets/vae_real.pt",
-                                                           "repair_tries": 8, "repair_sigma": 0.5})
-    teacher: dict = dataclasses.field(default_factory=dict)
-    log: dict = dataclasses.field(default_factory=lambda: {"path_length_sample": 16})
+    epsilon: float = setting(0.0, ge=0, le=1)
+    regret: str = setting("flexible", choices=REGRET_KINDS)
+    episodes_per_task: int = setting(1, ge=1)
+    ordered: OrderedWindowConfig = OrderedWindowConfig()
+    vae: VAEDecoderConfig = VAEDecoderConfig()
+    teacher: TeacherConfig = TeacherConfig()
+    log: CurriculumLogConfig = CurriculumLogConfig()
 
-    @classmethod
-    def from_node(cls, node) -> "MethodConfig":
-        """From a Hydra/OmegaConf node or a dict; unknown keys and bad values raise :class:`UserError`."""
-        try:
-            from omegaconf import DictConfig, OmegaConf
-
-            if isinstance(node, DictConfig):
-                node = OmegaConf.to_container(node, resolve=True)
-        except ImportError:  # pragma: no cover - omegaconf is a dependency
-            pass
-        cfg = dict(node or {})
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(cfg) - set(fields))
-        if unknown:
-            raise UserError(f"method {cfg.get('name', '?')}: unknown keys {', '.join(unknown)}")
-        for key in ("ordered", "vae", "log"):  # merge partial sub-dicts over the defaults
-            if key in cfg:
-                cfg[key] = {**fields[key].default_factory(), **dict(cfg[key] or {})}
-        out = cls(**cfg)
-        if out.sampler not in SAMPLERS:
-            raise UserError(f"method {out.name}: sampler {out.sampler!r} is not one of {', '.join(SAMPLERS)}")
-        if out.regret not in REGRET_KINDS:
-            raise UserError(f"method {out.name}: regret {out.regret!r} is not one of {', '.join(REGRET_KINDS)}")
-        if not 0.0 <= out.epsilon <= 1.0:
-            raise UserError(f"method {out.name}: epsilon must be in [0, 1], got {out.epsilon}")
-        if out.sampler == "teacher" and not out.antagonist:
-            raise UserError(f"method {out.name}: the teacher's reward is regret, which needs antagonist: true")
-        return out
+    def __post_init__(self):
+        check_fields(self)
+        if self.sampler == "teacher" and not self.antagonist:
+            raise SettingError("antagonist", self.antagonist, "the teacher's reward is regret, which needs antagonist: true")
 
 
 def resolve_path(path: str | Path) -> Path:
@@ -209,17 +224,16 @@ def _difficulty(real_tasks: TaskSet) -> np.ndarray:
     return lengths
 
 
-def build_curriculum(method_cfg, real_tasks: TaskSet, num_slots: int, device=None, seed: int = 0) -> Curriculum:
-    """The curriculum of a method config (``configs/method/<name>.yaml``) over ``real_tasks``.
+def build_curriculum(cfg: MethodConfig, real_tasks: TaskSet, num_slots: int, device=None, seed: int = 0) -> Curriculum:
+    """The curriculum of a method (``configs/method/<name>.yaml``) over ``real_tasks``.
 
     Args:
-        method_cfg: the Hydra ``method`` node (or a dict); see the module docstring.
+        cfg: the method; see the module docstring.
         real_tasks: the real training tasks (e.g. ``default_taskset().subset("train")``).
         num_slots: M, task slots; the env batch is ``M`` (no antagonist) or ``2 M``.
         device: where the teacher's networks live.
         seed: seeds every random draw of the curriculum.
     """
-    cfg = MethodConfig.from_node(method_cfg)
     if len(real_tasks) == 0:
         raise TaskError("the real task set is empty")
     tasks = torch.from_numpy(np.asarray(real_tasks.grids, dtype=bool))
@@ -227,18 +241,17 @@ def build_curriculum(method_cfg, real_tasks: TaskSet, num_slots: int, device=Non
     if cfg.sampler == "uniform":
         sampler: TaskSampler = UniformTaskSampler(tasks, seed=seed)
     elif cfg.sampler == "ordered":
-        sampler = OrderedTaskSampler(tasks, torch.from_numpy(_difficulty(real_tasks)), seed=seed, **cfg.ordered)
+        sampler = OrderedTaskSampler(tasks, torch.from_numpy(_difficulty(real_tasks)), cfg.ordered.start_fraction,
+                                     cfg.ordered.end_fraction, seed=seed)
     else:
-        vae_cfg = dict(cfg.vae)
-        vae, train_grids, _ = TaskVAE.load(resolve_path(vae_cfg.pop("checkpoint")))
-        decoder = TaskDecoder(vae, train_grids, DecodeConfig(**vae_cfg),
-                              generator=torch.Generator().manual_seed(seed + 3))
-        teacher = Teacher(vae.latent_dim, num_slots, TeacherConfig.from_dict(cfg.teacher), device=device,
-                          seed=seed + 2)
+        vae, train_grids, _ = TaskVAE.load(resolve_path(cfg.vae.checkpoint))
+        decode = DecodeConfig(repair_tries=cfg.vae.repair_tries, repair_sigma=cfg.vae.repair_sigma)
+        decoder = TaskDecoder(vae, train_grids, decode, generator=torch.Generator().manual_seed(seed + 3))
+        teacher = Teacher(vae.latent_dim, num_slots, cfg.teacher, device=device, seed=seed + 2)
         sampler = TeacherTaskSampler(teacher, decoder)
         if cfg.epsilon > 0:
             sampler = EpsilonMixtureSampler(UniformTaskSampler(tasks, seed=seed), sampler, cfg.epsilon,
                                             seed=seed + 1)
     transform = CurriculumTransform(sampler, num_slots, agents_per_slot=2 if cfg.antagonist else 1,
                                     regret=cfg.regret, episodes_per_task=cfg.episodes_per_task)
-    return Curriculum(cfg.name, transform, sampler, decoder, cfg.log["path_length_sample"])
+    return Curriculum(cfg.name, transform, sampler, decoder, cfg.log.path_length_sample)

@@ -1,8 +1,11 @@
 """Simulation and reward settings: the single source of every tunable of the BARN simulator.
 
-Both are frozen dataclasses (hashable, so JAX can treat them as static arguments).
-``from_dict`` builds one from a plain or Hydra/OmegaConf mapping and rejects
-unknown keys with :class:`barn_nav.maps.TaskError` naming the key.
+Both are frozen dataclasses (hashable, so JAX can treat them as static arguments). Every field
+states the values it takes where it is declared, ``setting(default, gt=0)`` (:func:`setting`), and
+``__post_init__`` checks them (:func:`check_fields`), so a bad value raises :class:`SettingError`
+naming the field however the settings were built. ``from_dict`` builds one from a plain mapping
+(barn_nav's own way from a YAML or command-line dict; unknown keys raise). gcl's configs
+(:mod:`gcl.config`) declare and check their fields the same way.
 
 Units: metres, seconds, radians unless a name says otherwise (``fov_deg``).
 """
@@ -10,30 +13,112 @@ Units: metres, seconds, radians unless a name says otherwise (``fov_deg``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from typing import Any, Mapping
+import operator
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from barn_nav.maps.taskset import TaskError
 
+#: the bounds a field may declare in :func:`setting`: ``name: (test, text)``
+BOUNDS = {"gt": (operator.gt, ">"), "ge": (operator.ge, ">="), "lt": (operator.lt, "<"), "le": (operator.le, "<=")}
 
-def _from_mapping(cls, data: Mapping[str, Any] | None, source: str):
+
+class SettingError(TaskError):
+    """A settings field got a value it does not take.
+
+    Attributes:
+        key: the field's name.
+        value: the value given.
+        rule: what the field takes (``"must be > 0"``).
+    """
+
+    def __init__(self, key: str, value: Any, rule: str):
+        self.key, self.value, self.rule = key, value, rule
+        super().__init__(f"invalid {key}={value!r}: {rule}")
+
+
+def setting(default: Any, **rule: Any) -> Any:
+    """A dataclass field with an immutable ``default`` and the values it takes.
+
+    ``rule`` keys: ``gt``, ``ge``, ``lt``, ``le`` (bounds of a number, or of every entry of a
+    sequence), ``choices`` (the allowed values), ``length`` (a sequence's exact length). Every
+    string and sequence must also be non-empty, and a field typed ``int`` holds integers.
+    ``None`` (an optional field left unset) is always taken.
+    """
+    unknown = set(rule) - {*BOUNDS, "choices", "length"}
+    if unknown:
+        raise TypeError(f"setting: unknown rules {sorted(unknown)}")
+    return dataclasses.field(default=default, metadata=rule)
+
+
+@functools.cache
+def _integer_fields(cls: type) -> frozenset[str]:
+    """Names of the fields of dataclass ``cls`` typed ``int``, ``int | None`` or ``tuple[int, ...]``."""
+    def scalars(hint) -> set:
+        if typing.get_origin(hint) in (typing.Union, types.UnionType, tuple):
+            return set().union(*(scalars(arg) for arg in typing.get_args(hint) if arg is not Ellipsis))
+        return {hint}
+
+    hints = typing.get_type_hints(cls)
+    return frozenset(f.name for f in dataclasses.fields(cls) if scalars(hints[f.name]) - {type(None)} == {int})
+
+
+def _problem(value: Any, rule: Mapping[str, Any], integer: bool) -> str | None:
+    """What is wrong with ``value`` under ``rule`` (see :func:`setting`), or ``None``."""
+    if value is None:
+        return None
+    if isinstance(value, (str, tuple, list)) and len(value) == 0:
+        return "must not be empty"
+    if "choices" in rule and value not in rule["choices"]:
+        return f"must be one of {', '.join(str(c) for c in rule['choices'])}"
+    if isinstance(value, (tuple, list)):
+        if "length" in rule and len(value) != rule["length"]:
+            return f"must have {rule['length']} entries"
+        for item in value:
+            problem = _problem(item, {k: v for k, v in rule.items() if k in BOUNDS}, integer)
+            if problem:
+                return f"every entry {problem}"
+        return None
+    if isinstance(value, bool) or isinstance(value, str):
+        return None
+    if integer and not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+        return "must be an integer"
+    for name, (test, text) in BOUNDS.items():
+        if name in rule and not test(value, rule[name]):  # `not`: NaN fails every bound
+            return f"must be {text} {rule[name]}"
+    return None
+
+
+def check_fields(settings: Any) -> None:
+    """Check every field of a settings dataclass against its :func:`setting` rule; raise :class:`SettingError`."""
+    integers = _integer_fields(type(settings))
+    for f in dataclasses.fields(settings):
+        value = getattr(settings, f.name)
+        problem = _problem(value, f.metadata, f.name in integers)
+        if problem:
+            raise SettingError(f.name, value, problem)
+
+
+def _from_mapping(cls, data: Mapping[str, Any] | None):
+    """``cls`` from a mapping of its fields (sequences become tuples); unknown keys raise :class:`TaskError`."""
     if data is None:
         return cls()
-    if dataclasses.is_dataclass(data) and isinstance(data, cls):
+    if isinstance(data, cls):
         return data
     if not hasattr(data, "items"):
-        raise TaskError(f"{source}: expected a mapping of settings, got {type(data).__name__}")
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    values = {}
-    for key, value in dict(data).items():
+        raise TaskError(f"{cls.__name__}: expected a mapping of settings, got {type(data).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    values = dict(data.items())
+    for key in values:
         if key not in known:
-            raise TaskError(f"{source}: unknown key {key!r} (known: {', '.join(sorted(known))})")
-        if isinstance(known[key].default, tuple):
-            value = tuple(float(v) for v in value)
-        values[key] = value
-    return cls(**values)
+            raise TaskError(f"{cls.__name__}: unknown key {key!r} (known: {', '.join(sorted(known))})")
+    return cls(**{k: tuple(v) if isinstance(v, Sequence) and not isinstance(v, str) else v for k, v in values.items()})
 
 
 #: ``SimConfig.lidar_chunk=None`` per JAX platform (measured with ``gcl bench parts --lidar-variants``)
@@ -103,49 +188,31 @@ class SimConfig:
             at tangents.
     """
 
-    control_dt: float = 0.15
-    substeps: int = 3
-    v_min: float = -1.0
-    v_max: float = 2.0
-    w_max: float = 3.14
-    lin_accel: float = 4.0
-    ang_accel: float = 10.0
-    num_beams: int = 720
-    fov_deg: float = 270.0
-    max_range: float = 10.0
-    laser_offset: tuple[float, float, float] = (0.12, 0.0, 0.32)
-    max_interior_obstacles: int = 340
-    time_limit_s: float = 100.0
+    control_dt: float = setting(0.15, gt=0)
+    substeps: int = setting(3, ge=1)
+    v_min: float = setting(-1.0, le=0)
+    v_max: float = setting(2.0, ge=0)
+    w_max: float = setting(3.14, gt=0)
+    lin_accel: float = setting(4.0, gt=0)
+    ang_accel: float = setting(10.0, gt=0)
+    num_beams: int = setting(720, ge=2)
+    fov_deg: float = setting(270.0, gt=0, le=360)
+    max_range: float = setting(10.0, gt=0)
+    laser_offset: tuple[float, float, float] = setting((0.12, 0.0, 0.32), length=3)
+    max_interior_obstacles: int = setting(340, ge=1, le=28 * 30)
+    time_limit_s: float = setting(100.0, gt=0)
     mjx_kinematics: bool = False
-    lidar_chunk: int | None = None
+    lidar_chunk: int | None = setting(None, ge=0)
     lidar_obstacles_first: bool = False
     lidar_skip_parked: bool = True
     lidar_disjoint: bool = True
-    lidar_kernel: str | None = None
-    lidar_method: str | None = None
+    lidar_kernel: str | None = setting(None, choices=LIDAR_KERNELS)
+    lidar_method: str | None = setting(None, choices=LIDAR_METHODS)
 
     def __post_init__(self):
-        checks = {
-            "control_dt": self.control_dt > 0,
-            "substeps": int(self.substeps) == self.substeps and self.substeps >= 1,
-            "v_min": self.v_min <= 0 <= self.v_max,
-            "w_max": self.w_max > 0,
-            "lin_accel": self.lin_accel > 0,
-            "ang_accel": self.ang_accel > 0,
-            "num_beams": int(self.num_beams) == self.num_beams and self.num_beams >= 2,
-            "fov_deg": 0 < self.fov_deg <= 360,
-            "max_range": self.max_range > 0,
-            "laser_offset": len(self.laser_offset) == 3,
-            "max_interior_obstacles": 1 <= self.max_interior_obstacles <= 28 * 30,
-            "time_limit_s": self.time_limit_s >= self.control_dt,
-            "lidar_chunk": self.lidar_chunk is None or (int(self.lidar_chunk) == self.lidar_chunk
-                                                          and self.lidar_chunk >= 0),
-            "lidar_kernel": self.lidar_kernel in (None, *LIDAR_KERNELS),
-            "lidar_method": self.lidar_method in (None, *LIDAR_METHODS),
-        }
-        for key, ok in checks.items():
-            if not ok:
-                raise TaskError(f"sim config: invalid {key}={getattr(self, key)!r}")
+        check_fields(self)
+        if self.time_limit_s < self.control_dt:
+            raise SettingError("time_limit_s", self.time_limit_s, f"must be >= control_dt ({self.control_dt})")
 
     @property
     def substep_dt(self) -> float:
@@ -182,8 +249,8 @@ class SimConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "SimConfig":
-        """Build from a (Hydra) mapping; unknown keys raise :class:`TaskError`."""
-        return _from_mapping(cls, data, "sim config")
+        """Build from a mapping of fields (``None``: the defaults); unknown keys raise :class:`TaskError`."""
+        return _from_mapping(cls, data)
 
 
 #: goal distances the progress reward can differentiate (see :class:`RewardConfig`)
@@ -218,14 +285,12 @@ class RewardConfig:
     collision: float = -10.0
     time: float = -0.1
     success: float = 10.0
-    progress_distance: str = "route"
+    progress_distance: str = setting("route", choices=PROGRESS_DISTANCES)
 
     def __post_init__(self):
-        if self.progress_distance not in PROGRESS_DISTANCES:
-            raise TaskError(f"reward config: progress_distance must be one of {', '.join(PROGRESS_DISTANCES)}, "
-                            f"got {self.progress_distance!r}")
+        check_fields(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "RewardConfig":
-        """Build from a (Hydra) mapping; unknown keys raise :class:`TaskError`."""
-        return _from_mapping(cls, data, "reward config")
+        """Build from a mapping of fields (``None``: the defaults); unknown keys raise :class:`TaskError`."""
+        return _from_mapping(cls, data)
