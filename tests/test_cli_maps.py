@@ -125,3 +125,51 @@ def test_import_missing_file(tmp_path, capsys):
     out = tmp_path / "imported.npz"
     assert main(["maps", "import", "barn", str(tmp_path / "world_9.world"), "--out", str(out)]) == 2
     assert "world_9.world" in _error_line(capsys) and not out.exists()
+
+
+def test_not_a_task_file_says_so_without_numpy_advice(tmp_path, capsys):
+    text = tmp_path / "notes.npz"
+    text.write_text("a text file\n")
+    array = tmp_path / "grid.npy"
+    np.save(array, np.zeros((30, 30), bool))
+    objects = tmp_path / "objects.npz"
+    np.savez(objects, grids=np.array([{"a": 1}], dtype=object))
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    for path, why in ((text, "not an .npz archive"), (array, "not an .npz archive"),
+                      (objects, "it holds pickled Python objects"), (other, "missing arrays")):
+        for cmd in (["maps", "stats", str(path)], ["maps", "show", str(path), "--index", "0",
+                                                   "--out", str(tmp_path / "x.png")]):
+            assert main(cmd) == 2
+            err = _error_line(capsys)
+            assert f"{path}: not a task file ({why}" in err and "allow_pickle" not in err, err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_build_without_out_writes_the_working_directory(tmp_path, monkeypatch, capsys):
+    import barn_nav.maps.dataset as dataset
+
+    def small_build(seed=0, design="per_pair"):
+        return dataset.assign_split(generate_taskset(seed=seed, n_per_pair=1, with_metrics=False), seed)
+
+    monkeypatch.setattr(dataset, "build_default_taskset", small_build)
+    monkeypatch.chdir(tmp_path)
+    assert main(["maps", "build"]) == 0
+    assert f"to {Path('barn_default.npz')}" in capsys.readouterr().out
+    assert len(TaskSet.load(tmp_path / "barn_default.npz")) == 12
+    assert len(default_taskset()) == 300  # the shipped set is untouched
+
+
+def test_import_split_fractions(tmp_path):
+    ts = TaskSet.from_grids(np.stack([np.zeros((30, 30), bool)] * 5))
+    a, b = ts.with_split(0.7, seed=1), ts.with_split(0.7, seed=1)
+    assert int((a.split == 0).sum()) == 4 and int((a.split == 1).sum()) == 1  # 3.5 rounds up
+    assert np.array_equal(a.split, b.split) and (ts.split == -1).all()  # a copy; the original keeps no split
+    draws = {tuple(ts.with_split(0.4, seed=s).split) for s in range(20)}
+    assert len(draws) > 1 and all(sum(d) == 3 for d in draws)  # 2 train, 3 test, placed by the seed
+    assert (ts.with_split(1.0).split == 0).all() and (ts.with_split(0.0).split == 1).all()
+    assert a.attrs["train_fraction"] == 0.7 and a.attrs["split_seed"] == 1
+    from barn_nav.maps import TaskError
+
+    with pytest.raises(TaskError, match=r"\[0, 1\]"):
+        ts.with_split(1.2)

@@ -2,11 +2,12 @@
 
 Every task FILE argument also accepts the literal word ``default`` (the shipped set)::
 
-    gcl maps build [--out FILE] [--seed N] [--design per-pair|equal-draws]
+    gcl maps build [--out FILE] [--seed N] [--design per-pair|equal-draws]   (FILE: ./barn_default.npz)
     gcl maps show FILE --index I --out PNG
     gcl maps stats FILE [--json]
     gcl maps compare BARN300_NPZ [--tasks FILE] [--equal-draws]
     gcl maps import barn|rosmap|mesh FILES... --out FILE [--on-no-route skip|error|keep]
+                    [--split train|test|FRACTION] [--seed N]
     gcl maps export FILE --index I --format rosmap|glb|obj|mjcf [--out PATH]
 """
 
@@ -21,6 +22,8 @@ import numpy as np
 from gcl.errors import UserError
 
 STAT_FIELDS = ("obstacle_cells", "path_length")
+#: where ``gcl maps build`` writes without ``--out`` (the working directory, never the shipped asset)
+BUILD_OUT = "barn_default.npz"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -40,9 +43,9 @@ def _check_index(ts, index: int, source: str) -> None:
 
 
 def _cmd_build(args) -> int:
-    from barn_nav.maps.dataset import DEFAULT_TASKSET_PATH, build_default_taskset
+    from barn_nav.maps.dataset import build_default_taskset
 
-    out = Path(args.out) if args.out else DEFAULT_TASKSET_PATH
+    out = Path(args.out)
     ts = build_default_taskset(seed=args.seed, design=args.design.replace("-", "_"))
     ts.save(out)
     print(f"wrote {len(ts)} tasks ({int((ts.split == 0).sum())} train / {int((ts.split == 1).sum())} test) to {out}")
@@ -137,9 +140,27 @@ def _cmd_import(args) -> int:
     if missing:
         raise UserError(f"{missing[0]}: no such file")
     ts = fn(args.files, on_no_route=args.on_no_route)
+    if args.split is not None:
+        ts = ts.with_split(args.split, seed=args.seed)
     ts.save(args.out)
-    print(f"wrote {len(ts)} tasks to {args.out}")
+    n_train, n_test = int((ts.split == 0).sum()), int((ts.split == 1).sum())
+    split = f" ({n_train} train / {n_test} test)" if args.split is not None else " (no split: evaluate it whole)"
+    print(f"wrote {len(ts)} tasks{split} to {args.out}")
     return 0
+
+
+def train_fraction(text: str) -> float:
+    """``--split`` of ``gcl maps import``: ``train`` (1), ``test`` (0) or a train share in [0, 1]."""
+    named = {"train": 1.0, "test": 0.0}
+    if text in named:
+        return named[text]
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected train, test or a train fraction in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"the train fraction must be in [0, 1], got {text}")
+    return value
 
 
 def _cmd_export(args) -> int:
@@ -159,7 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("build", help="generate the default 300-task set (byte-stable per seed)")
-    p.add_argument("--out", help="output .npz (default: the shipped assets/barn_default.npz)")
+    p.add_argument("--out", default=BUILD_OUT,
+                   help=f"output .npz (default: {BUILD_OUT} in the working directory; the shipped set is "
+                        f"never written unless named here)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--design", choices=["per-pair", "equal-draws"], default="per-pair",
                    help="per-pair: exactly 25 accepted maps per (p, s) pair, like the published BARN "
@@ -189,6 +212,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="+")
     p.add_argument("--out", required=True)
     p.add_argument("--on-no-route", choices=["skip", "error", "keep"], default="skip")
+    p.add_argument("--split", type=train_fraction, metavar="train|test|FRACTION",
+                   help="give the set a split: all train, all test, or FRACTION of the maps (drawn with "
+                        "--seed) in train and the rest in test, so it can be trained on with "
+                        "env.taskset=FILE (default: no split; gcl eval --tasks evaluates it whole)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the --split FRACTION draw")
     p.set_defaults(fn=_cmd_import)
 
     p = sub.add_parser("export", help="write one task as a ROS map, mesh or MJCF scene")

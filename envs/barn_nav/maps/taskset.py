@@ -137,6 +137,24 @@ class TaskSet:
     def subset(self, split: str) -> "TaskSet":
         return self[self.split_indices(split)]
 
+    def with_split(self, train_fraction: float, seed: int = 0) -> "TaskSet":
+        """A copy with ``round(train_fraction * N)`` tasks (half up) in train, the rest in test.
+
+        The train tasks are drawn uniformly by ``np.random.default_rng(seed)``; a fraction of 1
+        (0) puts every task in train (test). Unlike the default set's split
+        (:func:`barn_nav.maps.dataset.assign_split`) nothing is stratified: imported maps carry
+        no generator parameters. ``attrs`` records ``train_fraction`` and ``split_seed``.
+        """
+        if not 0.0 <= train_fraction <= 1.0:
+            raise TaskError(f"train fraction must be in [0, 1], got {train_fraction}")
+        n_train = int(np.floor(train_fraction * len(self) + 0.5 + 1e-9))  # 0.7 * 5 rounds like 3.5
+        split = np.full(len(self), SPLITS["test"], np.int8)
+        split[np.random.default_rng(seed).permutation(len(self))[:n_train]] = SPLITS["train"]
+        out = self[np.arange(len(self))]
+        out.split = split
+        out.attrs = {**self.attrs, "train_fraction": float(train_fraction), "split_seed": int(seed)}
+        return out
+
     @staticmethod
     def concatenate(sets: Sequence["TaskSet"]) -> "TaskSet":
         if not sets:
@@ -202,10 +220,16 @@ class TaskSet:
         path = Path(path)
         if not path.is_file():
             raise TaskError(f"{path}: no such task file")
+        if not zipfile.is_zipfile(path):  # np.load would try to unpickle it (and advise doing so)
+            raise TaskError(f"{path}: not a task file (not an .npz archive)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except Exception as exc:  # zipfile.BadZipFile, ValueError, OSError ...
+        except ValueError as exc:
+            if "allow_pickle" in str(exc):  # an object array: task files hold plain arrays only
+                raise TaskError(f"{path}: not a task file (it holds pickled Python objects)") from None
+            raise TaskError(f"{path}: not a task file (ValueError: {exc})") from None
+        except Exception as exc:  # zipfile.BadZipFile, OSError, EOFError ...
             raise TaskError(f"{path}: not a task file ({exc.__class__.__name__}: {exc})") from None
         names = {f.name for f in dataclasses.fields(cls)} - {"attrs"}
         missing = sorted(names - set(data))
