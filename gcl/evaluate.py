@@ -10,7 +10,8 @@ key                 meaning
 =================== ========================================================
 ``success_rate``    Task Success (%): episodes reaching the goal without collision
 ``progress``        Navigation Progress (%): mean fraction of start-goal distance covered
-``avg_steps``       Avg. Steps over successful episodes (NaN when none succeeded)
+``avg_steps``       Avg. Steps over successful episodes (NaN when none succeeded: JSON
+                    ``null``, ``-`` in the markdown table)
 ``avg_reward``      Avg. Reward: mean episode return
 ``avg_speed``       Avg. Speed (m/s): mean of ``path_length / (steps * control_dt)``
 ``barn_score``      BARN challenge metric: mean of
@@ -60,17 +61,24 @@ METRIC_NAMES: dict[str, str] = {
 def task_splits(taskset: TaskSet, val_fraction: float, val_seed: int) -> dict[str, TaskSet]:
     """``{"train", "val", "test"}`` of a task set.
 
-    ``val`` is a fixed ``val_fraction`` of the train split, chosen by ``val_seed``
+    ``val`` is a fixed ``val_fraction`` of the train split (rounded, but at least one map
+    when ``val_fraction > 0`` and at least one map stays in train), chosen by ``val_seed``
     (independent of the run seed, so every run validates on the same maps);
     ``train`` is the rest. ``test`` is the task set's test split, never trained on.
     """
     train_idx = taskset.split_indices("train")
     test_idx = taskset.split_indices("test")
     if len(train_idx) == 0:
-        raise TaskError("the task set has no train split")
+        raise TaskError("the task set has no train split (give an imported set one with "
+                        "gcl maps import --split)")
     if not 0.0 <= val_fraction < 1.0:
         raise TaskError(f"val_fraction must be in [0, 1), got {val_fraction}")
     n_val = int(round(val_fraction * len(train_idx)))
+    if val_fraction > 0:
+        if len(train_idx) < 2:
+            raise TaskError(f"the train split has {len(train_idx)} map; holding validation maps out of it "
+                            f"(val_fraction {val_fraction}) needs at least 2 (or set env.val_fraction=0)")
+        n_val = min(max(n_val, 1), len(train_idx) - 1)  # a small set still validates, and still trains
     perm = np.random.default_rng(val_seed).permutation(len(train_idx))
     val_idx = np.sort(train_idx[perm[:n_val]])
     keep_idx = np.sort(train_idx[perm[n_val:]])
@@ -115,6 +123,21 @@ def make_base_env(env_cfg: Mapping[str, Any], num_envs: int, tasks, seed: int, t
         seed=seed,
         check_actions=bool(env_cfg.get("check_actions", True)),
     )
+
+
+def load_actor(model_cfg: Mapping[str, Any], actor_state: Mapping[str, Any], env):
+    """A trained actor (a checkpoint's ``state["student"]["actor"]``) for ``env``, on its device.
+
+    Args:
+        model_cfg: the run's ``model`` config (the architecture the weights belong to).
+        actor_state: the actor's ``state_dict``.
+        env: the env it will act in (its specs size the networks).
+    """
+    from gcl.models import make_agent_modules
+
+    actor, _ = make_agent_modules(model_cfg, env)
+    actor.load_state_dict(actor_state)
+    return actor.to(env.device)
 
 
 # -------------------------------------------------------------------- metrics
@@ -170,13 +193,19 @@ def _finite_or_none(summary: Mapping[str, float]) -> dict[str, float | None]:
     return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in summary.items()}
 
 
+def _cell(value: float) -> str:
+    """A metric in a markdown table: two decimals, ``-`` for an undefined one (NaN)."""
+    return "-" if math.isnan(value) else f"{value:.2f}"
+
+
 @dataclasses.dataclass
 class EvalResult:
     """Summary metrics plus the per-episode outcomes they came from.
 
     ``by_fill_prob`` holds the same summary per generator fill probability ``p`` (keys like
     ``"0.15"``), BARN's difficulty knob; it is empty when the maps were not generated (imported
-    worlds have no ``p``).
+    worlds have no ``p``). ``tasks`` names the task set the maps came from (a file path, or
+    ``default``); ``None`` when not known.
     """
 
     split: str
@@ -185,10 +214,12 @@ class EvalResult:
     summary: dict[str, float]
     episodes: dict[str, list]
     by_fill_prob: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
+    tasks: str | None = None
 
     def to_json(self) -> str:
         return json.dumps(
-            {"split": self.split, "policy": self.policy, "episodes_per_map": self.episodes_per_map,
+            {"tasks": self.tasks, "split": self.split, "policy": self.policy,
+             "episodes_per_map": self.episodes_per_map,
              "summary": _finite_or_none(self.summary),
              "by_fill_prob": {p: _finite_or_none(s) for p, s in self.by_fill_prob.items()},
              "episodes": self.episodes},
@@ -196,15 +227,16 @@ class EvalResult:
         )
 
     def to_markdown(self) -> str:
-        head = f"Evaluation on split `{self.split}` ({self.summary['episodes']} episodes, " \
+        where = f"`{self.tasks}` split `{self.split}`" if self.tasks else f"split `{self.split}`"
+        head = f"Evaluation on {where} ({self.summary['episodes']} episodes, " \
                f"{self.episodes_per_map} per map), policy `{self.policy}`\n\n"
         rows = ["| Metric | Value |", "|---|---:|"]
-        rows += [f"| {name} | {self.summary[key]:.2f} |" for key, name in METRIC_NAMES.items()]
+        rows += [f"| {name} | {_cell(self.summary[key])} |" for key, name in METRIC_NAMES.items()]
         if self.by_fill_prob:
             rows += ["", "By generator fill probability p (BARN's difficulty):", "",
                      "| p | Episodes | " + " | ".join(METRIC_NAMES[k] for k in GROUP_METRICS) + " |",
                      "|---:|---:|" + "---:|" * len(GROUP_METRICS)]
-            rows += [f"| {p} | {s['episodes']} | " + " | ".join(f"{s[k]:.2f}" for k in GROUP_METRICS) + " |"
+            rows += [f"| {p} | {s['episodes']} | " + " | ".join(_cell(s[k]) for k in GROUP_METRICS) + " |"
                      for p, s in self.by_fill_prob.items()]
         return head + "\n".join(rows) + "\n"
 
@@ -261,7 +293,7 @@ def run_first_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], 
 
 
 def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str = "test",
-             policy_name: str = "student", deterministic: bool = True) -> EvalResult:
+             policy_name: str = "student", deterministic: bool = True, tasks_name: str | None = None) -> EvalResult:
     """Evaluate ``policy`` over every map of ``tasks``, ``episodes_per_map`` envs per map.
 
     Args:
@@ -272,7 +304,8 @@ def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str 
             (see :func:`make_base_env`); env ``m * episodes_per_map + k`` plays map ``m``.
         tasks: the maps (their ``path_length`` gives the BARN metric's ``T_opt``).
         episodes_per_map: episodes per map (they differ only through a stochastic policy).
-        split, policy_name: labels stored in the result.
+        split, policy_name, tasks_name: labels stored in the result (``tasks_name``: the task
+            file the maps came from).
     """
     if len(tasks) == 0:
         raise TaskError(f"split {split!r} has no maps to evaluate on")
@@ -296,4 +329,4 @@ def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str 
         for p in np.unique(fill):
             rows = torch.as_tensor(fill == p)
             by_fill_prob[f"{p:g}"] = summarize({k: v[rows] for k, v in outcomes.items()}, base.sim.control_dt)
-    return EvalResult(split, policy_name, episodes_per_map, summary, episodes, by_fill_prob)
+    return EvalResult(split, policy_name, episodes_per_map, summary, episodes, by_fill_prob, tasks_name)

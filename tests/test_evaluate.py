@@ -82,6 +82,22 @@ def test_task_splits_are_fixed_disjoint_and_keep_test_out():
         task_splits(ts, 1.0, 0)
 
 
+def test_task_splits_of_a_small_set_still_validate_and_train():
+    ts = small_taskset()[:4]
+    ts.split = np.array([0, 0, 0, 1], np.int8)  # e.g. four imported worlds with a 0.75 train share
+    splits = task_splits(ts, 0.1, 0)  # 0.1 * 3 rounds to 0; one map is held out all the same
+    assert [len(splits[s]) for s in ("train", "val", "test")] == [2, 1, 1]
+    assert [len(task_splits(ts, 0.0, 0)[s]) for s in ("train", "val")] == [3, 0]
+    ts.split = np.array([0, 0, 1, 1], np.int8)
+    assert [len(task_splits(ts, 0.9, 0)[s]) for s in ("train", "val")] == [1, 1]  # train keeps a map
+    ts.split = np.array([0, 1, 1, 1], np.int8)
+    with pytest.raises(TaskError, match="needs at least 2"):
+        task_splits(ts, 0.1, 0)
+    ts.split[:] = -1
+    with pytest.raises(TaskError, match="no train split .*gcl maps import --split"):
+        task_splits(ts, 0.1, 0)
+
+
 def test_random_policy_evaluation_plays_each_map_once_per_episode():
     torch.manual_seed(0)
     ts = small_taskset()[:4]
@@ -110,9 +126,15 @@ def test_imported_maps_have_no_difficulty_groups():
     ts = small_taskset()[:2]
     ts.fill_prob = np.full(2, np.nan, np.float32)  # as for imported BARN worlds
     env = make_base_env({"backend": "mujoco", "sim": {"time_limit_s": 1.5}}, num_envs=2, tasks=ts.grids, seed=0)
-    result = evaluate(RandomPolicy(env.action_spec), env, ts)
+    result = evaluate(RandomPolicy(env.action_spec), env, ts, split="all", tasks_name="own/worlds.npz")
     assert result.by_fill_prob == {} and "fill probability" not in result.to_markdown()
-    assert json.loads(result.to_json())["by_fill_prob"] == {}
+    saved = json.loads(result.to_json())
+    assert saved["by_fill_prob"] == {} and saved["tasks"] == "own/worlds.npz" and saved["split"] == "all"
+    # no success in 1.5 s: the average steps are undefined, null in JSON and '-' in the table
+    assert result.summary["success_rate"] == 0.0 and saved["summary"]["avg_steps"] is None
+    table = result.to_markdown()
+    assert table.startswith("Evaluation on `own/worlds.npz` split `all` (2 episodes")
+    assert "| Avg. Steps | - |" in table and "nan" not in table
     env.close()
 
 

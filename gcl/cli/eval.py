@@ -1,18 +1,37 @@
-"""``gcl eval [RUN_DIR_OR_CHECKPOINT] [--split test|train|val] [--episodes-per-map K] [--json] [--policy random] [--actions sampled]``.
+"""``gcl eval``: evaluate a trained student, or the random policy, on every map of a split.
 
-Evaluates a trained student (deterministic actions, or with ``--actions sampled``
-actions drawn from its distribution as in training) or the random reference
-policy on every map of a split, with the run's own env settings and task set.
-Prints a markdown table (or JSON with ``--json``); when the target is a run
-directory the result is also written to ``<run>/eval/<split>[_random][_sampled].{json,md}``.
-``--policy random`` needs no run: without a target it uses the default config.
+Usage::
+
+    gcl eval RUN [--split test|train|val|all] [--episodes-per-map K] [--json] [--actions sampled]
+    gcl eval RUN --tasks FILE [--split all|train|test]
+    gcl eval [RUN] --policy random [--tasks FILE] [--split ...]
+
+``RUN`` is a run directory or a checkpoint file. Without ``--tasks`` the maps are a split of
+the run's own task set (``val`` is the share of its train split held out during training).
+With ``--tasks FILE`` they are a split of any task file (``gcl maps import`` writes one), by
+default its test split when it has one, else the whole file. The env settings are the run's.
+The result names the task set and split. It is printed as a markdown table (or JSON), and for
+a run directory also written to ``RUN/eval/<split>[_random][_sampled].{json,md}``, or with
+``--tasks`` to ``RUN/eval/<file stem>/<split>[_random][_sampled].{json,md}``.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from gcl.errors import UserError
+
+DESCRIPTION = (
+    "Evaluate a trained student (its deterministic actions, or actions sampled from its distribution "
+    "as in training with --actions sampled) or the random reference policy on every map of a split. "
+    "Without --tasks the maps are a split of the run's own task set; with --tasks FILE any task file "
+    "(e.g. one written by gcl maps import), by default its test split when it has one, else the whole "
+    "file. Prints a markdown table (or JSON with --json); for a run directory the result is also "
+    "written to RUN/eval/<split>[_random][_sampled].{json,md}, or with --tasks to "
+    "RUN/eval/<file stem>/<split>[_random][_sampled].{json,md}. --policy random needs no run: without "
+    "one it uses the default config."
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -21,9 +40,13 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="gcl eval", description=__doc__.split("\n\n")[1])
+    p = _Parser(prog="gcl eval", description=DESCRIPTION)
     p.add_argument("target", nargs="?", help="a run directory or a checkpoint file (.pt)")
-    p.add_argument("--split", choices=("test", "train", "val"), default="test")
+    p.add_argument("--tasks", metavar="FILE",
+                   help="evaluate on this task file (.npz, or 'default') instead of the run's own task set")
+    p.add_argument("--split", choices=("test", "train", "val", "all"), default=None,
+                   help="the maps to evaluate on (default: test; with --tasks, test when the file has a "
+                        "test split, else all); val exists only in the run's own task set")
     p.add_argument("--episodes-per-map", type=int, default=1, metavar="K")
     p.add_argument("--policy", choices=("student", "random"), default="student")
     p.add_argument("--actions", choices=("deterministic", "sampled"), default="deterministic",
@@ -34,26 +57,50 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _config_of(args):
+def run_config(target: str | None, with_student: bool):
+    """``(config, checkpoint state or None, RunDir or None)`` of a run directory or checkpoint.
+
+    ``target=None`` gives the default config (``with_student`` must then be false). The
+    checkpoint is read only when ``with_student`` or when no ``config.yaml`` sits beside it.
+    Missing or foreign files raise :class:`UserError`.
+    """
     from omegaconf import OmegaConf
 
     from gcl.runs import load_checkpoint, resolve_checkpoint
 
-    if args.target is None:
-        if args.policy != "random":
-            raise UserError("eval: give a run directory or checkpoint (only --policy random runs without one)")
+    if target is None:
+        if with_student:
+            raise UserError("give a run directory or checkpoint (only --policy random runs without one)")
         from gcl.cli.train import compose_config, resolve_auto_preset
 
         return compose_config(resolve_auto_preset([])), None, None
-    ckpt_path, run = resolve_checkpoint(args.target)
-    state = load_checkpoint(ckpt_path) if args.policy == "student" else None
+    ckpt_path, run = resolve_checkpoint(target)
+    state = load_checkpoint(ckpt_path) if with_student else None
     if run is not None:
         cfg = OmegaConf.load(run.config)
-    elif state is not None:
-        cfg = OmegaConf.create(state["config"])
     else:
-        cfg = OmegaConf.create(load_checkpoint(ckpt_path)["config"])
+        cfg = OmegaConf.create((state or load_checkpoint(ckpt_path))["config"])
     return cfg, state, run
+
+
+def file_split(tasks, split: str | None, source: str):
+    """``(split name, maps)`` of a task file for ``gcl eval --tasks``.
+
+    ``split=None`` picks ``test`` when the file has test maps, else ``all``. An empty split
+    raises :class:`UserError` naming the file and its split counts.
+    """
+    if split == "val":
+        raise UserError("eval: --split val is the run's own held-out share of its train split; "
+                        "with --tasks use all, train or test")
+    if split is None:
+        split = "test" if (tasks.split == 1).any() else "all"
+    sub = tasks.subset(split)
+    if len(sub) == 0:
+        counts = {name: int((tasks.split == code).sum()) for name, code in (("train", 0), ("test", 1), ("none", -1))}
+        raise UserError(f"{source}: the task set has no {split} split ({counts['train']} train, {counts['test']} "
+                        f"test, {counts['none']} unassigned maps); use --split all, or give the file a split "
+                        f"with gcl maps import --split")
+    return split, sub
 
 
 def main(argv: list[str]) -> int:
@@ -63,30 +110,37 @@ def main(argv: list[str]) -> int:
     import torch
     from torchrl.collectors import RandomPolicy
 
-    from gcl.evaluate import evaluate, load_taskset, make_base_env, task_splits
-    from gcl.models import make_agent_modules
+    from gcl.evaluate import evaluate, load_actor, load_taskset, make_base_env, task_splits
 
-    cfg, state, run = _config_of(args)
-    tasks = task_splits(load_taskset(cfg.env.get("taskset")), float(cfg.env.val_fraction),
-                        int(cfg.env.val_seed))[args.split]
-    env = make_base_env(cfg.env, len(tasks) * args.episodes_per_map, tasks.grids, args.seed)
-    if args.policy == "random":
-        torch.manual_seed(args.seed)
-        policy = RandomPolicy(env.action_spec)
+    cfg, state, run = run_config(args.target, with_student=args.policy == "student")
+    if args.tasks is not None:
+        from barn_nav.maps.dataset import resolve_taskset
+
+        split, tasks = file_split(resolve_taskset(args.tasks), args.split, args.tasks)
+        source = args.tasks
     else:
-        policy, _ = make_agent_modules(cfg.model, env)
-        policy.load_state_dict(state["student"]["actor"])
-        policy = policy.to(env.device)
+        split = args.split or "test"
+        own = load_taskset(cfg.env.get("taskset"))
+        tasks = own if split == "all" else task_splits(own, float(cfg.env.val_fraction), int(cfg.env.val_seed))[split]
+        source = cfg.env.get("taskset") or "default"
+    env = make_base_env(cfg.env, len(tasks) * args.episodes_per_map, tasks.grids, args.seed)
     try:
+        if args.policy == "random":
+            torch.manual_seed(args.seed)
+            policy = RandomPolicy(env.action_spec)
+        else:
+            policy = load_actor(cfg.model, state["student"]["actor"], env)
         sampled = args.actions == "sampled" and args.policy == "student"
         if sampled:
             torch.manual_seed(args.seed)
-        result = evaluate(policy, env, tasks, args.episodes_per_map, args.split,
-                          f"{args.policy} (sampled actions)" if sampled else args.policy, deterministic=not sampled)
+        result = evaluate(policy, env, tasks, args.episodes_per_map, split,
+                          f"{args.policy} (sampled actions)" if sampled else args.policy,
+                          deterministic=not sampled, tasks_name=str(source))
     finally:
         env.close()
     if run is not None:
-        stem = args.split if args.policy == "student" else f"{args.split}_{args.policy}"
-        result.save(run.eval_dir, f"{stem}_sampled" if sampled else stem)
+        stem = split if args.policy == "student" else f"{split}_{args.policy}"
+        out_dir = run.eval_dir if args.tasks is None else run.eval_dir / Path(args.tasks).stem
+        result.save(out_dir, f"{stem}_sampled" if sampled else stem)
     print(result.to_json() if args.json else result.to_markdown(), end="" if not args.json else "\n")
     return 0
