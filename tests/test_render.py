@@ -124,3 +124,8 @@ def test_cli_render_errors_exit_2(task_file, tmp_path, capsys):
     assert "no such task file" in capsys.readouterr().err
     assert gcl_main(["render", "rollout", str(task_file), "--out", str(tmp_path / "x.avi")]) == 2
     assert ".gif or .mp4" in capsys.readouterr().err
+    assert gcl_main(["render", "rollout", str(task_file), "--policy", "student", "--out", str(tmp_path / "x.gif")]) == 2
+    assert "needs a run directory or checkpoint" in capsys.readouterr().err
+    assert gcl_main(["render", "rollout", str(task_file), "--steps", "0", "--out", str(tmp_path / "x.gif")]) == 2
+    assert "--steps" in capsys.readouterr().err
+    assert not (tmp_path / "x.gif").exists()
