@@ -38,7 +38,6 @@ import math
 import multiprocessing
 import sys
 import time
-from functools import partial
 
 import numpy as np
 
@@ -210,16 +209,8 @@ class PartTiming:
     steps_per_s: float
 
 
-#: (chunk, obstacles_first, skip_parked, disjoint) layouts of the JAX ray caster timed by
-#: ``gcl bench parts --lidar-variants``
-LIDAR_VARIANTS: tuple[tuple[int, bool, bool, bool], ...] = (
-    tuple((0, f, False, d) for f in (False, True) for d in (False, True))
-    + tuple((c, f, skip, d) for d in (False, True) for skip in (True, False) for f in (False, True) for c in (32, 64)))
-
-
 def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, device=None, seed: int = 0,
-                    tasks=None, lidar_variants: bool = False, sim: dict | None = None,
-                    check_actions: bool = True) -> list[PartTiming]:
+                    tasks=None, sim: dict | None = None, check_actions: bool = True) -> list[PartTiming]:
     """Time the parts of ``BarnNavEnv.step_and_maybe_reset`` one by one, after warm-up steps.
 
     Each part is called once untimed, then ``reps`` times between device syncs. For every
@@ -229,9 +220,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     envs, by the backend and by TorchRL (``env.reset`` with ``_reset`` and their tasks), with
     the route fields cached (the steady state of a fixed task pool); the jitted small-bucket
     ``reset_rows`` with cached and with computed route fields; and the route-cache lookup.
-    ``lidar_variants`` (``mjx``) adds the lidar scan by each ``SimConfig.lidar_method`` and
-    ``lidar_kernel`` that is not the env's (Pallas kernels on a GPU only), and under every XLA
-    layout of :data:`LIDAR_VARIANTS` (``SimConfig.lidar_*``) of the brute-force method.
+    (The other ways to cast the lidar: ``benchmarks/lidar_variants.py``.)
     ``sim``: :class:`~barn_nav.sim.config.SimConfig` settings that differ from the defaults;
     ``check_actions``: the env's.
     """
@@ -239,7 +228,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
     from tensordict import TensorDict
 
     from barn_nav.env import BarnNavEnv
-    from barn_nav.sim.config import LIDAR_KERNELS, LIDAR_METHODS, SimConfig
+    from barn_nav.sim.config import SimConfig
 
     torch.manual_seed(seed)
     env = BarnNavEnv(num_envs=num_envs, backend=backend, device=device, tasks=tasks, seed=seed,
@@ -293,7 +282,7 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         scan, collides, occupancy = jax.jit(core.scan), jax.jit(core.collides), jax.jit(core.occupancy)
         distance = jax.jit(core.route_distance)
         # the pieces of the jitted step, each jitted alone (the step runs them fused)
-        timed(f"  lidar scan (1 per step; {core.lidar_method}, {core.lidar_kernel})",
+        timed(f"  lidar scan (1 per step; {'lattice march, Pallas' if core.on_gpu else 'every cylinder, XLA'})",
               lambda: scan(state.pose, state.obstacles))
         words = occupancy(state.obstacles)
         timed(f"  footprint collision (1 of {core.sim.substeps} per step; near lattice cells)",
@@ -301,21 +290,6 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         timed("  footprint collision against every cylinder", lambda: collides(state.pose, state.obstacles))
         timed("  lattice occupancy (1 per step)", lambda: occupancy(state.obstacles))
         timed("  route distance lookup (1 of 2 per step)", lambda: distance(state, state.pose, sim.pool))
-        if lidar_variants:
-            for method in LIDAR_METHODS:  # every method x kernel but the env's own (Pallas compiled only)
-                for kernel in LIDAR_KERNELS:
-                    if (method, kernel) == (core.lidar_method, core.lidar_kernel) or (
-                            kernel == "pallas" and core.lidar_kernel_interpreted):
-                        continue
-                    variant = jax.jit(partial(core.scan, method=method, kernel=kernel))
-                    timed(f"  lidar scan, {method}, {kernel}", lambda v=variant: v(state.pose, state.obstacles))
-            for chunk, first, skip, disjoint in LIDAR_VARIANTS:
-                variant = jax.jit(partial(core.scan, chunk=chunk, obstacles_first=first, skip_parked=skip,
-                                          disjoint=disjoint, kernel="xla", method="brute"))
-                layout = "[K, N, B]" if first else "[N, B, K]"
-                loop = ", to fullest" if chunk and skip else (", all slots" if chunk else "")
-                timed(f"  lidar scan, chunk {chunk}, {layout}{loop}{', near root' if disjoint else ''}",
-                      lambda v=variant: v(state.pose, state.obstacles))
         size = sim.bucket
         count = max(1, num_envs // 16)
         mask = torch.zeros(num_envs, dtype=torch.bool, device=dev)

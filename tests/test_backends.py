@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -212,49 +211,60 @@ def test_mjx_rollout_auto_reset(backends):
     torch.testing.assert_close(out["path_length"][hit + 1, 1], out["path_length"][0, 1])
 
 
-def test_mjx_kinematics_laser_pose_equals_closed_form():
-    """``SimConfig.mjx_kinematics`` (laser pose from mjx.kinematics) matches the closed form."""
+def test_the_closed_form_laser_pose_equals_mjx_kinematics():
+    """``MjxSim.laser_pose`` (the laser site's rigid offset) is where ``mjx.kinematics`` puts the model's laser site."""
+    import mujoco
+    from mujoco import mjx
+
+    from barn_nav import mjcf
+
     sim = SimConfig(num_beams=16, max_interior_obstacles=40)  # small model: fast to compile
     mj_model = _slot_model(sim)
-    closed, kinematic = (MjxSim(s, RewardConfig(), mj_model) for s in (sim, replace(sim, mjx_kinematics=True)))
+    core = MjxSim(sim, RewardConfig(), mj_model)
+    site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, mjcf.LASER_SITE)
     rng = np.random.default_rng(6)
     pose = jnp.asarray(np.stack([rng.uniform(-4, 0, 8), rng.uniform(0, 13, 8), rng.uniform(-3.1, 3.1, 8)], -1),
                        jnp.float32)
-    for a, b in zip(closed.laser_pose(pose), jax.jit(kinematic.laser_pose)(pose)):
+
+    @jax.jit
+    def kinematic(pose):
+        data = jax.vmap(lambda q: mjx.kinematics(core.model, mjx.make_data(core.model).replace(qpos=q)))(pose)
+        xmat = data.site_xmat[:, site]
+        return data.site_xpos[:, site, :2], jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0])
+
+    for a, b in zip(core.laser_pose(pose), kinematic(pose)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
-    np.testing.assert_allclose(np.asarray(closed.scene.beam_angles), sim.beam_angles(), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(core.scene.beam_angles), sim.beam_angles(), atol=1e-6)
 
 
-def test_jax_lidar_variants_equal_numpy_twin():
+def test_the_cpu_lidar_equals_the_numpy_reference_on_disjoint_circles():
+    """``ray_circle_ranges`` (near roots in chunks, the circle a laser is inside apart) against the float64 reference.
+
+    Circles on a lattice like BARN's (radius half the spacing), kept ones first and the rest parked, a
+    laser inside a circle; shared and per-row centres, counts that do and do not fill a chunk.
+    """
     rng = np.random.default_rng(5)
+    lattice = np.stack(np.meshgrid(np.arange(-4, 5) * 0.6, np.arange(-4, 5) * 0.6), -1).reshape(-1, 2)  # 81
+    keep = rng.random((3, len(lattice))) < 0.5
+    keep[0, 40] = True
+    order = np.argsort(~keep, axis=1, kind="stable")  # kept circles first, as the slot layout does
+    centres = np.where(keep[..., None], lattice[None], 100.0 + np.arange(len(lattice))[:, None])
+    centres = np.take_along_axis(centres, order[..., None], axis=1)
     origin = rng.uniform(-1, 1, (3, 2))
+    origin[0] = lattice[40] + [0.05, -0.1]  # laser 0 inside the circle at the lattice's centre
     yaw = rng.uniform(-np.pi, np.pi, 3)
-    centres = rng.uniform(-4, 4, (3, 70, 2))
-    centres[:, 50:] = 100.0 + np.arange(20)[:, None]  # parked tail
-    centres[0, 0] = origin[0] + [0.01, 0.0]  # laser inside a cylinder reads its far wall
     angles = np.linspace(-2.0, 2.0, 33)
     want = ray_circle_ranges_np(origin, yaw, centres, angles, 0.3, 5.0)
-    assert np.isclose(want[0], 0.3 + 0.01 * np.cos(yaw[0] + angles), atol=0.011).all()
-    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-    for chunk, num_valid in [(0, None), (16, None), (16, 50), (7, 50)]:
-        for obstacles_first in (False, True):
-            got = ray_circle_ranges(f32(origin), f32(yaw), f32(centres), f32(angles), 0.3, 5.0,
-                                    chunk=chunk, num_valid=num_valid, obstacles_first=obstacles_first)
-            np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
-    # disjoint circles (a lattice like BARN's, radius = half the spacing), one laser inside a circle
-    lattice = np.stack(np.meshgrid(np.arange(-3, 4) * 0.6, np.arange(-3, 4) * 0.6), -1).reshape(-1, 2)
-    keep = rng.random((3, len(lattice))) < 0.5
-    keep[0, 24] = True
-    disjoint = np.where(keep[..., None], lattice[None], 100.0 + np.arange(len(lattice))[:, None])
-    origin = origin.copy()
-    origin[0] = lattice[24] + [0.05, -0.1]  # laser 0 inside the circle at lattice point 24
-    want = ray_circle_ranges_np(origin, yaw, disjoint, angles, 0.3, 5.0)
     assert (want[0] < 0.3 + 0.12).all()  # its far wall, on every beam
-    for chunk, num_valid in [(0, None), (16, None), (16, 49)]:
-        for obstacles_first in (False, True):
-            got = ray_circle_ranges(f32(origin), f32(yaw), f32(disjoint), f32(angles), 0.3, 5.0, chunk=chunk,
-                                    num_valid=num_valid, obstacles_first=obstacles_first, disjoint=True)
-            np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
+    assert 0.2 < (want[1:] < 5.0).mean() < 0.95
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    for num_valid in (None, int(keep.sum(1).max()), len(lattice)):
+        got = ray_circle_ranges(f32(origin), f32(yaw), f32(centres), f32(angles), 0.3, 5.0, num_valid=num_valid)
+        np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
+    for shared in (lattice[:20], lattice[:70]):  # one set of circles for every laser: fewer than a chunk, more
+        got = ray_circle_ranges(f32(origin), f32(yaw), f32(shared), f32(angles), 0.3, 5.0)
+        np.testing.assert_allclose(np.asarray(got), ray_circle_ranges_np(origin, yaw, shared, angles, 0.3, 5.0),
+                                   atol=2e-5)
 
 
 def test_scan_from_a_shared_pose_casts_the_fixed_cylinders_once_with_the_same_ranges():
@@ -273,17 +283,13 @@ def test_scan_from_a_shared_pose_casts_the_fixed_cylinders_once_with_the_same_ra
     assert (np.asarray(shared)[1] < np.asarray(shared)[0]).any()  # the block is seen
 
 
-def test_lidar_chunk_default_is_chosen_per_platform():
-    from barn_nav.sim.config import LIDAR_CHUNK_BY_PLATFORM
-
-    assert SimConfig().lidar_chunk_on("cpu") == LIDAR_CHUNK_BY_PLATFORM["cpu"] == 32
-    assert SimConfig().lidar_chunk_on("gpu") == SimConfig().lidar_chunk_on("cuda") == 0
-    assert SimConfig(lidar_chunk=8).lidar_chunk_on("gpu") == 8
+def test_the_lidar_is_chosen_by_the_jax_platform_not_by_a_setting():
     sim = SimConfig(num_beams=16, max_interior_obstacles=40)
-    assert MjxSim(sim, RewardConfig(), _slot_model(sim), device=jax.devices("cpu")[0]).lidar_chunk == 32
-    for bad in (-1, 2.5):
-        with pytest.raises(TaskError, match="invalid lidar_chunk"):
-            SimConfig(lidar_chunk=bad)
+    core = MjxSim(sim, RewardConfig(), _slot_model(sim), device=jax.devices("cpu")[0])
+    assert not core.on_gpu  # every cylinder in XLA here; on a GPU the lattice kernel (tests/test_lidar_lattice.py)
+    for removed in ("lidar_chunk", "lidar_method", "mjx_kinematics"):  # speed settings are not the user's
+        with pytest.raises(TaskError, match=f"unknown key '{removed}'"):
+            SimConfig.from_dict({removed: 0})
 
 
 def _slot_model(sim: SimConfig):

@@ -74,7 +74,7 @@ def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
                  "--json"]) == 0
     parts = {p["part"]: p for p in json.loads(capsys.readouterr().out)}
     assert {"env.step_and_maybe_reset", "env.step (no reset)", "backend.step", "jitted JAX step",
-            "  lidar scan (1 per step; brute, xla)", "  footprint collision (1 of 3 per step; near lattice cells)",
+            "  lidar scan (1 per step; every cylinder, XLA)", "  footprint collision (1 of 3 per step; near lattice cells)",
             "  footprint collision against every cylinder", "  lattice occupancy (1 per step)",
             "  route distance lookup (1 of 2 per step)", "backend.reset of 1 envs",
             "env.reset of 1 envs (TorchRL partial reset)", "reset_rows, 4 rows, cached fields", "reset_rows, 4 rows, computed fields",
@@ -82,19 +82,6 @@ def test_bench_parts_times_each_piece_of_an_mjx_step(capsys):
     assert all(p["ms"] > 0 and p["steps_per_s"] > 0 for p in parts.values())
     # the route field is the expensive part of a reset: cached fields skip it
     assert parts["reset_rows, 4 rows, cached fields"]["ms"] < parts["reset_rows, 4 rows, computed fields"]["ms"]
-
-
-def test_bench_parts_lidar_variants_time_every_layout(capsys):
-    assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--num-envs", "2", "--reps", "1",
-                 "--lidar-variants", "--json"]) == 0
-    parts = {p["part"]: p["ms"] for p in json.loads(capsys.readouterr().out)}
-    variants = [name for name in parts if name.startswith("  lidar scan, chunk")]
-    assert len(variants) == 20 and all(parts[name] > 0 for name in variants)
-    assert "  lidar scan, chunk 32, [K, N, B], to fullest" in variants and "  lidar scan, chunk 0, [N, B, K]" in variants
-    assert "  lidar scan, chunk 64, [N, B, K], all slots" in variants
-    assert "  lidar scan, chunk 32, [K, N, B], to fullest, near root" in variants
-    assert parts["  lidar scan, lattice, xla"] > 0  # the other method (Pallas kernels: on a GPU only)
-    assert not any("pallas" in name for name in parts)
 
 
 def test_bench_maps_reports_generation_rate(capsys):
@@ -128,9 +115,10 @@ def test_bench_train_rejects_a_bad_override(capsys):
 
 def test_bench_sim_settings_reach_the_env_and_bad_ones_are_refused(capsys):
     assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--no-reference",
-                 "--sim", "lidar_chunk=0", "--sim", "max_range=5", "--json"]) == 0
+                 "--sim", "fov_deg=180", "--sim", "max_range=5", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)[0]["steps_per_s"] > 0
-    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--sim", "lidar_chunks=0"]) == 2
-    assert "unknown key 'lidar_chunks'" in capsys.readouterr().err
-    assert main(["bench", "parts", "--backend", "mujoco", "--num-envs", "2", "--sim", "lidar_chunk"]) == 2
+    # a speed setting is no SimConfig field: which lidar runs is chosen per platform in code
+    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--sim", "lidar_chunk=0"]) == 2
+    assert "unknown key 'lidar_chunk'" in capsys.readouterr().err
+    assert main(["bench", "parts", "--backend", "mujoco", "--num-envs", "2", "--sim", "max_range"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err

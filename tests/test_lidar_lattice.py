@@ -1,22 +1,21 @@
-"""The lattice-marching lidar (XLA, and its Pallas kernel in Pallas' interpreter) against the exact ranges."""
+"""The lattice-marching lidar (the GPU's; its Pallas kernel in Pallas' interpreter here) against the exact ranges,
+and the collision test against the lattice cells around the footprint."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
-import torch
 
 from barn_nav import geometry as G
 from barn_nav import mjcf
-from barn_nav.maps import TaskError
 from barn_nav.maps.dataset import default_taskset
 from barn_nav.sim import lidar
-from barn_nav.sim.config import LIDAR_METHOD_BY_PLATFORM, SimConfig
-from barn_nav.sim.lidar_lattice import Lattice, lattice_ranges, lattice_ranges_xla, occupancy
-from barn_nav.sim.mjx_backend import MjxBackend
-from test_backends import N, assert_parity, hand_made_tasks, run_both, straight_then_random
+from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.lidar_lattice import Lattice, lattice_ranges, occupancy
+from barn_nav.sim.mjx_backend import MjxSim
 
 SCENE = Lattice(x0=-4.5, y0=0.0, cell=0.15, nx=30, ny=64)
 R, MAX_RANGE = G.CYLINDER_RADIUS, 10.0
@@ -74,41 +73,59 @@ def test_occupancy_sets_one_bit_per_cylinder_in_the_lattice():
     assert bits.sum() == 3 * 156 + grids[:, mjcf.INTERIOR_ROWS].sum()  # parked slots left out
 
 
-def test_the_march_gives_the_exact_ranges_but_at_tangents():
+@pytest.fixture(scope="module")
+def core():
+    """The ``MjxSim`` of the default scene on the CPU (its lidar: every cylinder in XLA; the kernel runs interpreted)."""
+    return MjxSim(SimConfig(), RewardConfig(), mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene()))
+
+
+def assert_exact_but_at_tangents(got, exact, origin, yaw, angles, centres, most: int):
+    """``got`` within 0.1 mm of ``exact`` except on at most ``most`` beams, each within 1e-5 m of a tangent."""
+    off = np.abs(got - exact) > 1e-4
+    for i, j in np.argwhere(off):
+        assert grazing(origin[i], yaw[i], angles[j], centres[i]), (i, j, got[i, j], exact[i, j])
+    assert off.sum() <= most
+
+
+def test_the_kernel_gives_the_exact_ranges_but_at_tangents():
+    """Pallas' interpreter; 48 envs and 301 beams (a partial block of beams), and another block shape."""
     grids = default_taskset().grids[:48]
     centres = scene_centres(grids)
     origin, yaw = lasers(len(grids), 0)
     origin[0] = centres[0, 200] + (0.02, -0.03)  # inside a cylinder: its far wall on every beam
     angles = np.linspace(-3 * np.pi / 4, 3 * np.pi / 4, 301)
     exact = lidar.ray_circle_ranges_np(origin, yaw, centres, angles, R, MAX_RANGE)
-    words = occupancy(SCENE, f32(centres))
-    got = np.asarray(lattice_ranges_xla(f32(origin), f32(yaw), words, f32(angles), lattice=SCENE, radius=R,
-                                        max_range=MAX_RANGE))
-    off = np.abs(got - exact) > 1e-4
-    for i, j in np.argwhere(off):
-        assert grazing(origin[i], yaw[i], angles[j], centres[i]), (i, j, got[i, j], exact[i, j])
-    assert off.sum() <= 3
+    args = (f32(origin), f32(yaw), occupancy(SCENE, f32(centres)), f32(angles))
+    got = np.asarray(lattice_ranges(*args, lattice=SCENE, radius=R, max_range=MAX_RANGE, interpret=True))
+    assert_exact_but_at_tangents(got, exact, origin, yaw, angles, centres, most=3)
     assert (exact[0] < 2 * R + 1e-6).all()
     assert (exact[2] < MAX_RANGE).any() and (exact[2] == MAX_RANGE).any()
     assert 0.3 < (exact < MAX_RANGE).mean() < 0.95
-    # a short range caps beams in the middle of the lattice
-    short = np.asarray(lattice_ranges_xla(f32(origin), f32(yaw), words, f32(angles), lattice=SCENE, radius=R,
-                                          max_range=1.0))
-    np.testing.assert_allclose(short, np.minimum(got, 1.0), atol=1e-6)
+    # 2 envs x 64 beams per program, checking every 3 cells, and a short range that caps beams in the middle
+    # of the lattice: the same ranges, capped
+    short = lattice_ranges(*args, lattice=SCENE, radius=R, max_range=1.0, interpret=True, block_envs=2,
+                           block_beams=64, cells_per_check=3)
+    np.testing.assert_allclose(np.asarray(short), np.minimum(got, 1.0), atol=2e-6, rtol=0)  # fused differently
 
 
-def test_the_kernel_equals_the_xla_march():
-    """Pallas' interpreter; 37 envs and 75 beams: partial blocks of both."""
-    grids = default_taskset().grids[:37]
-    centres = scene_centres(grids)
+def test_the_lattice_scan_reads_what_the_cpu_lidar_reads(core):
+    """``MjxSim.scan_lattice`` (the GPU's lidar) against ``MjxSim.scan`` here (every cylinder, XLA) on 16 default
+    tasks, lasers across the corridor, the field and around them; with and without the step's occupancy words."""
+    assert not core.on_gpu
+    grids = default_taskset().grids[:16]
+    obstacles = core.slots_from_grids(jnp.asarray(grids))
     origin, yaw = lasers(len(grids), 1)
-    angles = f32(np.linspace(-2.3, 2.3, 75))
-    args = (f32(origin), f32(yaw), occupancy(SCENE, f32(centres)), angles)
-    want = lattice_ranges_xla(*args, lattice=SCENE, radius=R, max_range=MAX_RANGE)
-    for block in ((1, 32), (2, 64)):
-        got = lattice_ranges(*args, lattice=SCENE, radius=R, max_range=MAX_RANGE, interpret=True,
-                             block_envs=block[0], block_beams=block[1], cells_per_check=3)
-        np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=2e-6, rtol=0)  # fused differently
+    offset = np.asarray(core.scene.laser_xy, np.float64)  # the robot pose whose laser is at (origin, yaw)
+    xy = origin - np.stack([np.cos(yaw) * offset[0] - np.sin(yaw) * offset[1],
+                            np.sin(yaw) * offset[0] + np.cos(yaw) * offset[1]], -1)
+    pose = f32(np.concatenate([xy, yaw[:, None]], -1))
+    want = np.asarray(jax.jit(core.scan)(pose, obstacles))
+    got = np.asarray(jax.jit(core.scan_lattice)(pose, obstacles))
+    angles = np.asarray(core.scene.beam_angles, np.float64)
+    assert_exact_but_at_tangents(got, want, origin, yaw, angles, scene_centres(grids), most=3)
+    words = jax.jit(core.occupancy)(obstacles)
+    np.testing.assert_array_equal(np.asarray(jax.jit(core.scan_lattice)(pose, obstacles, words)), got)
+    assert 0.3 < (want < MAX_RANGE).mean() < 0.95
 
 
 def test_the_kernel_lowers_to_one_triton_call_for_cuda():
@@ -124,46 +141,12 @@ def test_the_kernel_lowers_to_one_triton_call_for_cuda():
     assert module.count("xla.gpu.triton") == 1
 
 
-def test_the_lidar_method_default_per_platform_and_bad_values():
-    assert SimConfig().lidar_method_on("cuda") == SimConfig().lidar_method_on("gpu") == "lattice"
-    assert SimConfig().lidar_method_on("cpu") == LIDAR_METHOD_BY_PLATFORM["default"] == "brute"
-    assert SimConfig(lidar_method="lattice").lidar_method_on("cpu") == "lattice"
-    with pytest.raises(TaskError, match="lidar_method"):
-        SimConfig(lidar_method="grid")
-
-
-def test_mjx_backend_marching_the_lattice_keeps_parity_with_mujoco():
-    """The parity test of ``test_backends`` (poses, lidar, flags against the MuJoCo C engine) with the march."""
-    from barn_nav.sim.mujoco_backend import MujocoBackend
-
-    jx = MjxBackend(N, sim=SimConfig(lidar_method="lattice"), device="cpu")
-    assert jx.core.lidar_method == "lattice" and jx.core.lidar_kernel == "xla"
-    grids = hand_made_tasks()
-    outs = run_both((jx, MujocoBackend(N)), grids, straight_then_random(0))
-    assert_parity(outs, grids)
-    assert (outs[-1][0]["lidar"] < 10.0).any()
-
-
-def test_mjx_backend_lattice_kernel_reads_what_the_xla_march_reads():
-    grids = torch.as_tensor(np.concatenate([default_taskset().grids[:3], G.open_field()[None]]))
-    actions = torch.as_tensor(np.random.default_rng(3).uniform((-0.5, -2.0), (2.0, 2.0), (3, 4, 2)),
-                              dtype=torch.float32)
-    runs = {}
-    for kernel in ("xla", "pallas"):
-        backend = MjxBackend(4, sim=SimConfig(lidar_method="lattice", lidar_kernel=kernel), device="cpu")
-        runs[kernel] = [backend.reset(torch.ones(4, dtype=torch.bool), grids)] + [backend.step(a) for a in actions]
-    for a, b in zip(runs["xla"], runs["pallas"]):
-        for key in a:
-            torch.testing.assert_close(b[key], a[key], atol=0, rtol=0)
-
-
-def test_collision_against_the_near_cells_equals_the_test_against_every_cylinder():
+def test_collision_against_the_near_cells_equals_the_test_against_every_cylinder(core):
     """The footprint against the 7 x 7 cells around it gives what it gives against all ~500 cylinders.
 
     Footprints scattered over the corridor, the field and beyond it on 32 default tasks, and footprints
     placed just outside and just inside a cylinder of their task (within 2 mm of touching).
     """
-    core = MjxBackend(1, device="cpu").core
     grids = default_taskset().grids[:32]
     obstacles = core.slots_from_grids(jnp.asarray(grids))
     rng = np.random.default_rng(0)

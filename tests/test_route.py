@@ -13,7 +13,7 @@ from barn_nav.maps import TaskError
 from barn_nav.maps.dataset import default_taskset
 from barn_nav.maps.paths import cspace_free, has_route
 from barn_nav.sim import make_backend, route
-from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.config import RewardConfig
 
 
 def gated_wall() -> np.ndarray:
@@ -83,11 +83,10 @@ def test_unreachable_cells_get_the_cap():
 
 @pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_reward_pays_the_route_distance_covered(backend):
-    sim = SimConfig(lidar_chunk=0)
     grids = torch.from_numpy(np.stack([gated_wall(), gated_wall()]))
     rewards = {}
     for kind in ("route", "euclidean"):
-        b = make_backend(backend, 2, sim=sim, reward=RewardConfig(progress_distance=kind), device="cpu")
+        b = make_backend(backend, 2, reward=RewardConfig(progress_distance=kind), device="cpu")
         b.reset(torch.ones(2, dtype=torch.bool), grids)
         # env 0 turns left (toward the opening, +x is the robot's right at yaw pi/2), env 1 right
         action = torch.tensor([[1.0, 3.0], [1.0, -3.0]])
@@ -110,9 +109,9 @@ def test_mjx_route_cache_gives_the_computed_fields():
     from barn_nav.sim.mjx_backend import MjxBackend
 
     pool = torch.from_numpy(default_taskset().grids[:3])
-    cached = MjxBackend(4, sim=SimConfig(lidar_chunk=0), device="cpu")
+    cached = MjxBackend(4, device="cpu")
     assert cached.route_cache is not None
-    reference = MjxBackend(4, sim=SimConfig(lidar_chunk=0), device="cpu")
+    reference = MjxBackend(4, device="cpu")
     reference.route_cache = None  # always computes
     everyone = torch.ones(4, dtype=torch.bool)
     first = pool[[0, 1, 2, 0]]
@@ -170,8 +169,8 @@ def test_mjx_reset_picks_rows_on_the_device_in_both_bucket_sizes():
 
     n = 80
     pool = torch.from_numpy(default_taskset().grids[:5])
-    cached = MjxBackend(n, sim=SimConfig(lidar_chunk=0), device="cpu")
-    reference = MjxBackend(n, sim=SimConfig(lidar_chunk=0), device="cpu")
+    cached = MjxBackend(n, device="cpu")
+    reference = MjxBackend(n, device="cpu")
     reference.route_cache = None
     assert cached.bucket == 64
     action = torch.tensor([[1.0, 0.3]]).repeat(n, 1)

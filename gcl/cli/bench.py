@@ -1,7 +1,7 @@
 """``gcl bench``: measure environment and map-generator throughput.
 
     gcl bench env --backend mjx --num-envs 4096 [8192 ...] --steps 1000 [--json] [--no-reference]
-    gcl bench parts --backend mjx --num-envs 4096 [--reps 50] [--lidar-variants] [--json]
+    gcl bench parts --backend mjx --num-envs 4096 [--reps 50] [--json]
     gcl bench maps [--n 3000] [--json]
     gcl bench train [--iterations 5] [--warmup 2] [--profile 30] [--json] [key=value ...]
 
@@ -10,7 +10,8 @@ same run (``--reference``, the default), the naive MJX reference of
 :mod:`gcl.bench`, each in a fresh process, for every ``--num-envs`` given; the
 table's last column is the env's speed over each row's at the same size. ``parts``
 times the pieces of one env step one by one (JAX step and its lidar, collision and
-route lookup, DLPack, TensorDicts, partial resets, route-field cache). ``train``
+route lookup, DLPack, TensorDicts, partial resets, route-field cache; the other ways to
+cast the lidar are timed by ``benchmarks/lidar_variants.py``). ``train``
 times whole iterations of a ``gcl train`` config (the same ``key=value``
 overrides): collection, PPO update, curriculum.
 See ``docs/benchmarks.md``.
@@ -38,7 +39,7 @@ def _add_env_arguments(parser: argparse.ArgumentParser, sizes: bool = False) -> 
     parser.add_argument("--tasks", default="default", help="task file for the env's pool, or 'default'")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
-                        help="a SimConfig setting of the env (repeatable), e.g. --sim lidar_chunk=0")
+                        help="a SimConfig setting of the env (repeatable), e.g. --sim max_range=5")
     parser.add_argument("--action-check", action=argparse.BooleanOptionalAction, default=True,
                         help="the env checks every action against its spec (BarnNavEnv's check_actions: one "
                              "host read per step)")
@@ -75,8 +76,6 @@ def _parser() -> argparse.ArgumentParser:
     parts = sub.add_parser("parts", help="milliseconds per call of each part of one env step")
     _add_env_arguments(parts)
     parts.add_argument("--reps", type=int, default=50, help="timed calls per part")
-    parts.add_argument("--lidar-variants", action="store_true",
-                       help="also time the lidar scan under each chunk size and term layout (mjx)")
     parts.add_argument("--json", action="store_true", help="print JSON instead of a table")
     maps = sub.add_parser("maps", help="maps/s of the map generator (with rejection)")
     maps.add_argument("--n", type=int, default=3000)
@@ -93,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _sim_settings(pairs: list[str]) -> dict:
-    """``["lidar_chunk=0", ...]`` -> a checked ``SimConfig`` mapping (values parsed as YAML scalars)."""
+    """``["max_range=5", ...]`` -> a checked ``SimConfig`` mapping (values parsed as YAML scalars)."""
     import yaml
 
     from barn_nav.maps import TaskError
@@ -166,7 +165,7 @@ def _bench_parts(args) -> int:
         raise UserError(f"--num-envs and --reps must be at least 1 (got {args.num_envs}, {args.reps})")
     parts = run_isolated("parts", backend=args.backend, num_envs=args.num_envs, reps=args.reps,
                          device=args.device, seed=args.seed, tasks=_load_tasks(args.tasks),
-                         lidar_variants=args.lidar_variants, sim=_sim_settings(args.sim),
+                         sim=_sim_settings(args.sim),
                          check_actions=args.action_check)
     if args.json:
         print(json.dumps([dataclasses.asdict(p) for p in parts], indent=2))

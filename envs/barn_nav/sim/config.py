@@ -36,23 +36,12 @@ def _from_mapping(cls, data: Mapping[str, Any] | None, source: str):
     return cls(**values)
 
 
-#: ``SimConfig.lidar_chunk=None`` per JAX platform (measured with ``gcl bench parts --lidar-variants``)
-LIDAR_CHUNK_BY_PLATFORM = {"cpu": 32, "default": 0}
-#: the values of ``SimConfig.lidar_kernel``
-LIDAR_KERNELS = ("xla", "pallas")
-#: the values of ``SimConfig.lidar_method``
-LIDAR_METHODS = ("brute", "lattice")
-#: ``SimConfig.lidar_method=None`` per JAX platform: the lattice march on a GPU (H100, Pallas: 3.26 -> 0.87 ms
-#: per scan at 16384 envs), every cylinder elsewhere (JAX CPU, 64 envs: 9.3 ms brute force, 15.6 ms marching)
-LIDAR_METHOD_BY_PLATFORM = {"gpu": "lattice", "cuda": "lattice", "default": "brute"}
-#: ``SimConfig.lidar_kernel=None`` per JAX platform: the Pallas kernel on a GPU (H200: 1.55 -> 0.86 ms per
-#: scan at 4096 envs, 6.37 -> 3.07 ms at 16384), XLA elsewhere (Pallas only interprets kernels on the CPU)
-LIDAR_KERNEL_BY_PLATFORM = {"gpu": "pallas", "cuda": "pallas", "default": "xla"}
-
-
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Robot, sensor and episode settings shared by every backend.
+
+    Physics and sensors only: every setting changes what is simulated. How fast a backend computes it
+    (which lidar runs on which device) is chosen in code, not here (:class:`barn_nav.sim.mjx_backend.MjxSim`).
 
     Attributes:
         control_dt: seconds per control step (one policy action). BARN-style RL stacks use 0.15 s.
@@ -69,38 +58,6 @@ class SimConfig:
         max_interior_obstacles: obstacle slots of the batched scene, i.e. the most occupied
             interior cells (rows 1..28) one task may have. The 60 side-wall cells are fixed.
         time_limit_s: episode time limit (s); ``max_steps`` control steps.
-        mjx_kinematics: the ``mjx`` backend takes the laser pose from ``mjx.kinematics`` on the
-            compiled model instead of the closed-form rigid transform. Both give the same pose;
-            the closed form is the default because it skips forward kinematics of every site and
-            geom of the scene each step (see ``docs/simulation.md`` for the measurement).
-        lidar_chunk: obstacles per loop chunk of the JAX ray caster; the slot loop stops after the
-            batch's fullest task. 0 casts against all obstacles in one broadcast. ``None`` (the
-            default) picks per platform, :data:`LIDAR_CHUNK_BY_PLATFORM`: the broadcast on a GPU
-            (H100, 16384 envs: 6.9 ms against 9.6 ms for chunks of 32), chunks of 32 on the CPU
-            (N = 64: 2-4x faster than the broadcast).
-        lidar_obstacles_first: the ray caster lays its beam-obstacle terms out obstacles first
-            (``[K, N, B]``, reduced over the leading axis) instead of ``[N, B, K]``; same ranges.
-            ``gcl bench parts --lidar-variants`` times both layouts at several chunk sizes.
-        lidar_skip_parked: with ``lidar_chunk > 0``, the slot loop stops after the batch's fullest
-            task (a loop with a data-dependent trip count); off, it runs over every slot (a fixed
-            trip count, parked slots never hit). Same ranges.
-        lidar_disjoint: the ray caster counts only the near root of each beam-circle term and
-            handles a laser inside a cylinder apart, which is exact because BARN's cylinders never
-            overlap (same ranges, fewer operations per term; H100, 16384 envs, broadcast:
-            6.4 ms against 6.9 ms).
-        lidar_kernel: how the ``mjx`` backend computes the beam-obstacle terms: ``"xla"`` (the
-            fused broadcast or chunked loop above) or ``"pallas"`` (one Pallas kernel over the
-            fixed and slot cylinders together, :mod:`barn_nav.sim.lidar_kernel`; on a GPU it
-            compiles through Triton, elsewhere it runs in Pallas' interpreter, slowly). ``None``
-            (the default) picks per platform, :data:`LIDAR_KERNEL_BY_PLATFORM`. Same ranges (it
-            implies ``lidar_disjoint``; the chunk settings do not apply to it).
-        lidar_method: which cylinders each beam is tested against: ``"brute"`` (every cylinder of
-            the env, the settings above) or ``"lattice"`` (only those of the cells the beam crosses,
-            up to its first hit: every BARN cylinder sits in its own 0.15 m lattice cell,
-            :mod:`barn_nav.sim.lidar_lattice`; ``lidar_kernel`` picks XLA or Pallas for it too, and
-            its XLA form, one batch-wide ``while`` loop, is slow on a GPU). ``None`` (the default)
-            picks per platform, :data:`LIDAR_METHOD_BY_PLATFORM`. Same ranges up to float32 rounding
-            at tangents.
     """
 
     control_dt: float = 0.15
@@ -116,13 +73,6 @@ class SimConfig:
     laser_offset: tuple[float, float, float] = (0.12, 0.0, 0.32)
     max_interior_obstacles: int = 340
     time_limit_s: float = 100.0
-    mjx_kinematics: bool = False
-    lidar_chunk: int | None = None
-    lidar_obstacles_first: bool = False
-    lidar_skip_parked: bool = True
-    lidar_disjoint: bool = True
-    lidar_kernel: str | None = None
-    lidar_method: str | None = None
 
     def __post_init__(self):
         checks = {
@@ -138,10 +88,6 @@ class SimConfig:
             "laser_offset": len(self.laser_offset) == 3,
             "max_interior_obstacles": 1 <= self.max_interior_obstacles <= 28 * 30,
             "time_limit_s": self.time_limit_s >= self.control_dt,
-            "lidar_chunk": self.lidar_chunk is None or (int(self.lidar_chunk) == self.lidar_chunk
-                                                          and self.lidar_chunk >= 0),
-            "lidar_kernel": self.lidar_kernel in (None, *LIDAR_KERNELS),
-            "lidar_method": self.lidar_method in (None, *LIDAR_METHODS),
         }
         for key, ok in checks.items():
             if not ok:
@@ -156,24 +102,6 @@ class SimConfig:
     def max_steps(self) -> int:
         """Control steps before truncation: the most steps that fit in ``time_limit_s``."""
         return int(math.floor(self.time_limit_s / self.control_dt + 1e-9))
-
-    def lidar_chunk_on(self, platform: str) -> int:
-        """``lidar_chunk`` resolved for a JAX platform (``"cpu"``, ``"gpu"``, ``"cuda"``, ...)."""
-        if self.lidar_chunk is not None:
-            return int(self.lidar_chunk)
-        return LIDAR_CHUNK_BY_PLATFORM.get(platform, LIDAR_CHUNK_BY_PLATFORM["default"])
-
-    def lidar_kernel_on(self, platform: str) -> str:
-        """``lidar_kernel`` resolved for a JAX platform (``"cpu"``, ``"gpu"``, ``"cuda"``, ...)."""
-        if self.lidar_kernel is not None:
-            return self.lidar_kernel
-        return LIDAR_KERNEL_BY_PLATFORM.get(platform, LIDAR_KERNEL_BY_PLATFORM["default"])
-
-    def lidar_method_on(self, platform: str) -> str:
-        """``lidar_method`` resolved for a JAX platform (``"cpu"``, ``"gpu"``, ``"cuda"``, ...)."""
-        if self.lidar_method is not None:
-            return self.lidar_method
-        return LIDAR_METHOD_BY_PLATFORM.get(platform, LIDAR_METHOD_BY_PLATFORM["default"])
 
     def beam_angles(self) -> np.ndarray:
         """Beam directions in the laser frame, ``[num_beams]`` float64 rad, counter-clockwise."""

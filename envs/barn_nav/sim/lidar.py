@@ -8,8 +8,11 @@ touches a cylinder exactly when its footprint rectangle is closer than the radiu
 cylinder's centre.
 
 The functions are written once against an array namespace ``xp`` (``numpy`` or
-``jax.numpy``); :func:`ray_circle_ranges` and :func:`footprint_collides` are the JAX entry
-points, ``*_np`` the float64 numpy twins used by tests.
+``jax.numpy``). :func:`ray_circle_ranges` is the ``mjx`` backend's lidar off the GPU (on a GPU it
+marches the obstacle lattice instead, :mod:`barn_nav.sim.lidar_lattice`) and
+:func:`footprint_collides` its collision test; the ``*_np`` float64 numpy twins are the
+reference that tests check every lidar against. Other ways to cast the same beams (layouts,
+chunk sizes, a Pallas kernel) are timed by ``benchmarks/lidar_variants.py``, outside the package.
 
 Ray-circle first hit for a ray from ``o`` along unit ``u`` and a circle ``(c, r)``, with
 ``f = c - o``: ``b = f . u`` (along-beam), ``p = f x u`` (perpendicular offset); the ray meets
@@ -21,18 +24,20 @@ accurate to well under a micrometre.
 
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+#: circles per step of :func:`ray_circle_ranges`' loop (``[N, B, CHUNK]`` terms live at a time): on the CPU at
+#: 64 envs, 7-10 ms per scan against 8-12 ms for chunks of 64 and ~100 ms for one broadcast over every circle
+#: (``benchmarks/lidar_variants.py``)
+CHUNK = 32
 #: coordinate used to pad obstacle chunks; a circle there is never hit
 _FAR = 1.0e6
 
 
-def _laser_frame(xp, origin, yaw, centres):
-    """Obstacle centres in each laser's frame: ``(lx, ly)`` each ``[N, K]``."""
+def laser_frame(xp, origin, yaw, centres):
+    """Obstacle centres ``[K, 2]`` or ``[N, K, 2]`` in each laser's frame: ``(lx, ly)`` each ``[N, K]``."""
     if centres.ndim == 2:
         centres = centres[None]
     rx = centres[..., 0] - origin[:, None, 0]
@@ -41,42 +46,49 @@ def _laser_frame(xp, origin, yaw, centres):
     return c * rx + s * ry, c * ry - s * rx
 
 
-def _first_hits(xp, lx, ly, cos_a, sin_a, radius, max_range, obstacles_first=False, near_only=False):
-    """Nearest hit per beam -> ``[N, B]`` (<= max_range), with ``cos_a, sin_a [B]``.
+def first_hits(xp, x, y, cos_a, sin_a, radius, max_range, axis: int = -1, near_only: bool = False):
+    """Nearest hit per beam of circles at laser-frame ``(x, y)``, reduced over the obstacle ``axis`` (m, <= max_range).
 
-    ``lx, ly`` are ``[N, K]``: the ``[N, B, K]`` terms are reduced over their trailing obstacle
-    axis. With ``obstacles_first`` they are ``[K, N]``: the terms are ``[K, N, B]``, reduced over
-    the leading axis (each output's running minimum walks the obstacles; on XLA GPU a column
-    reduction instead of a row reduction). Both give the same numbers. ``near_only`` counts
-    only entry points (the near root), i.e. ignores the circles that contain the laser.
+    ``x, y`` and ``cos_a, sin_a`` broadcast against each other to the beam-obstacle terms, e.g.
+    ``[N, 1, K]`` and ``[1, B, 1]`` to ``[N, B, K]`` reduced over ``axis=-1`` -> ``[N, B]``.
+    ``near_only`` counts only entry points (the near root), i.e. ignores the circles that contain
+    the laser (exact for disjoint circles with :func:`with_inside_walls`).
     """
-    if obstacles_first:
-        lx, ly = lx[:, :, None], ly[:, :, None]
-        ca, sa = cos_a[None, None, :], sin_a[None, None, :]
-    else:
-        lx, ly = lx[:, None, :], ly[:, None, :]
-        ca, sa = cos_a[None, :, None], sin_a[None, :, None]
-    along = lx * ca + ly * sa
-    perp = lx * sa - ly * ca
+    along = x * cos_a + y * sin_a
+    perp = x * sin_a - y * cos_a
     disc = radius * radius - perp * perp
     root = xp.sqrt(xp.maximum(disc, 0.0))
     near = along - root
     t = near if near_only else xp.where(near >= 0, near, along + root)
     t = xp.where((disc >= 0) & (t >= 0), t, max_range)
-    return xp.minimum(t.min(axis=0 if obstacles_first else -1), max_range)
+    return xp.minimum(t.min(axis=axis), max_range)
+
+
+def _beam_hits(xp, lx, ly, cos_a, sin_a, radius, max_range, near_only=False):
+    """:func:`first_hits` of centres ``lx, ly [N, K]`` and beams ``cos_a, sin_a [B]`` -> ``[N, B]``."""
+    return first_hits(xp, lx[:, None, :], ly[:, None, :], cos_a[None, :, None], sin_a[None, :, None], radius,
+                      max_range, near_only=near_only)
 
 
 def ray_circle_ranges_np(origin, yaw, centres, angles, radius, max_range):
-    """Numpy float64 twin of :func:`ray_circle_ranges` (same arguments and result)."""
+    """Numpy float64 reference of :func:`ray_circle_ranges` (same arguments and result; any circles).
+
+    Every beam against every circle in one broadcast, both roots: a laser inside a circle reads
+    its far wall.
+    """
     origin, yaw, centres, angles = (np.asarray(a, np.float64) for a in (origin, yaw, centres, angles))
-    lx, ly = _laser_frame(np, origin, yaw, centres)
-    return _first_hits(np, lx, ly, np.cos(angles), np.sin(angles), radius, max_range)
+    lx, ly = laser_frame(np, origin, yaw, centres)
+    return _beam_hits(np, lx, ly, np.cos(angles), np.sin(angles), radius, max_range)
 
 
-@partial(jax.jit, static_argnames=("chunk", "obstacles_first", "disjoint"))
-def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: int = 0, num_valid=None,
-                      obstacles_first: bool = False, disjoint: bool = False):
-    """Exact 2D lidar: range of each beam to the first circle it hits.
+@jax.jit
+def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, num_valid=None):
+    """Exact 2D lidar among disjoint circles: range of each beam to the first circle it hits.
+
+    Every beam is tested against every circle, :data:`CHUNK` circles per step of a loop that
+    carries the running minimum. The circles must not overlap (BARN's cylinders: centres at
+    least ``2 * radius`` apart), so a laser inside one reads that one's far wall on every beam
+    and no other circle: the terms count only near roots, and that circle is handled apart.
 
     Args:
         origin: ``[N, 2]`` laser positions (world, m).
@@ -85,101 +97,52 @@ def ray_circle_ranges(origin, yaw, centres, angles, radius, max_range, chunk: in
         angles: ``[B]`` beam directions in the laser frame (rad, counter-clockwise).
         radius: circle radius (m).
         max_range: range of a beam that hits nothing, and the cap of every range (m).
-        chunk: 0 -> one broadcast over all ``K`` (XLA fuses the ``[N, B, K]`` terms into the
-            min-reduction); ``k > 0`` -> ``lax.scan`` over obstacle chunks of ``k`` carrying the
-            running minimum (``[N, B, k]`` live at a time).
-        num_valid: with ``chunk > 0``, optional int scalar (may be traced): only the first
-            ``num_valid`` centres of every row can be hit (the rest are parked far away), so
-            chunks past it are skipped (a ``while`` loop with a data-dependent trip count).
-        obstacles_first: lay the beam-obstacle terms out as ``[K, N, B]`` and reduce over the
-            leading axis instead of ``[N, B, K]`` over the trailing one (same ranges; which is
-            faster depends on the device: ``gcl bench parts`` times both).
-        disjoint: the circles do not overlap (BARN's cylinders: centres at least ``2 * radius``
-            apart), so a laser inside one reads that one's far wall on every beam and no other
-            circle; the terms then skip the far root (same ranges, fewer operations).
+        num_valid: optional int scalar (may be traced): only the first ``num_valid`` centres of
+            every row can be hit (the rest are parked far away), so the loop stops after the
+            chunk that holds it (a ``while`` loop with a data-dependent trip count).
 
     Returns:
         ``[N, B]`` ranges (m), dtype of ``origin``.
     """
-    lx, ly = _laser_frame(jnp, origin, yaw, centres)
+    lx, ly = laser_frame(jnp, origin, yaw, centres)
     cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
-    if disjoint:
-        near = _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, True, origin.dtype)
-        return _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range)
-    return _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, False,
-                 origin.dtype)
+    near = _chunked_near_hits(lx, ly, cos_a, sin_a, radius, max_range, num_valid, origin.dtype)
+    return with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range)
 
 
-def _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range, counted=None):
+def with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range):
     """Near-root ranges ``near [N, B]`` with the far wall of the circle a laser is inside, if any.
 
-    For disjoint circles (see :func:`ray_circle_ranges`' ``disjoint``), ``lx, ly [N, K]``;
-    ``counted [N, K]`` bool, optional: only those circles count.
+    For disjoint circles at laser-frame ``lx, ly [N, K]`` (see :func:`ray_circle_ranges`): a laser
+    is inside at most one, and reads its far wall on every beam.
     """
     inside = lx * lx + ly * ly < radius * radius  # [N, K]: at most one per laser
-    if counted is not None:
-        inside = inside & counted
     first = jnp.argmax(inside, axis=1)
     rows = jnp.arange(lx.shape[0])
-    wall = _first_hits(jnp, lx[rows, first][:, None], ly[rows, first][:, None], cos_a, sin_a, radius, max_range)
+    wall = _beam_hits(jnp, lx[rows, first][:, None], ly[rows, first][:, None], cos_a, sin_a, radius, max_range)
     return jnp.where(inside.any(axis=1)[:, None], wall, near)
 
 
-@partial(jax.jit, static_argnames=("radius", "max_range", "interpret"))
-def ray_circle_ranges_kernel(origin, yaw, centres, angles, counts, radius: float, max_range: float,
-                             interpret: bool = False):
-    """:func:`ray_circle_ranges` with ``disjoint=True``, the beam-obstacle terms in one Pallas kernel.
-
-    Args:
-        origin, yaw, angles, radius, max_range: as :func:`ray_circle_ranges`.
-        centres: ``[N, K, 2]`` disjoint circle centres per environment (m).
-        counts: ``[N]`` int, how many leading centres of each row are cast against (the rest,
-            e.g. parked slots, are ignored).
-        interpret: run the kernel in Pallas' interpreter (CPU tests; slow).
-
-    Returns:
-        ``[N, B]`` ranges (m), float32. See :mod:`barn_nav.sim.lidar_kernel`.
-    """
-    from barn_nav.sim.lidar_kernel import near_ranges
-
-    lx, ly = _laser_frame(jnp, origin, yaw, centres)
-    cos_a, sin_a = jnp.cos(angles), jnp.sin(angles)
-    near = near_ranges(lx, ly, cos_a, sin_a, counts, radius=radius, max_range=max_range, interpret=interpret)
-    counted = jnp.arange(lx.shape[1])[None, :] < counts[:, None]
-    return _with_inside_walls(near, lx, ly, cos_a, sin_a, radius, max_range, counted).astype(jnp.float32)
-
-
-def _cast(lx, ly, cos_a, sin_a, radius, max_range, chunk, num_valid, obstacles_first, near_only, dtype):
-    """The chunked or broadcast reduction of :func:`ray_circle_ranges` over laser-frame centres ``[N, K]``."""
-    hits = partial(_first_hits, jnp, cos_a=cos_a, sin_a=sin_a, radius=radius, max_range=max_range,
-                   obstacles_first=obstacles_first, near_only=near_only)
+def _chunked_near_hits(lx, ly, cos_a, sin_a, radius, max_range, num_valid, dtype):
+    """Near-root first hits ``[N, B]`` of laser-frame centres ``[N, K]``, :data:`CHUNK` centres per loop step."""
     n, k = lx.shape
-    if chunk <= 0 or chunk >= k:
-        return hits(lx.T, ly.T) if obstacles_first else hits(lx, ly)
-    pad = (-k) % chunk
-    lx = jnp.pad(lx, ((0, 0), (0, pad)), constant_values=_FAR)
-    ly = jnp.pad(ly, ((0, 0), (0, pad)), constant_values=_FAR)
-    # [chunks, chunk, N] (obstacles first) or [chunks, N, chunk]
-    order = (1, 2, 0) if obstacles_first else (1, 0, 2)
-    lx = lx.reshape(n, -1, chunk).transpose(order)
-    ly = ly.reshape(n, -1, chunk).transpose(order)
+    pad = (-k) % CHUNK
+    # [chunks, N, CHUNK]: padding centres are never hit
+    lx, ly = (jnp.pad(a, ((0, 0), (0, pad)), constant_values=_FAR).reshape(n, -1, CHUNK).transpose(1, 0, 2)
+              for a in (lx, ly))
+
+    def hits(x, y):
+        return _beam_hits(jnp, x, y, cos_a, sin_a, radius, max_range, near_only=True)
 
     init = jnp.full((n, cos_a.shape[0]), max_range, dtype=dtype)
     if num_valid is None:
-        def body(best, xy):
-            return jnp.minimum(best, hits(xy[0], xy[1])), None
-
-        return jax.lax.scan(body, init, (lx, ly))[0]
-
-    def chunk_body(i, best):
-        return jnp.minimum(best, hits(lx[i], ly[i]))
-
-    num_chunks = jnp.minimum((jnp.asarray(num_valid, jnp.int32) + chunk - 1) // chunk, lx.shape[0])
-    return jax.lax.fori_loop(0, num_chunks, chunk_body, init)
+        return jax.lax.scan(lambda best, xy: (jnp.minimum(best, hits(*xy)), None), init, (lx, ly))[0]
+    num_chunks = jnp.minimum((jnp.asarray(num_valid, jnp.int32) + CHUNK - 1) // CHUNK, lx.shape[0])
+    return jax.lax.fori_loop(0, num_chunks, lambda i, best: jnp.minimum(best, hits(lx[i], ly[i])), init)
 
 
 def _footprint(xp, pose, centres, half_extents, radius):
-    lx, ly = _laser_frame(xp, pose[:, :2], pose[:, 2], centres)
+    lx, ly = laser_frame(xp, pose[:, :2], pose[:, 2], centres)
     dx = xp.maximum(xp.abs(lx) - half_extents[0], 0.0)
     dy = xp.maximum(xp.abs(ly) - half_extents[1], 0.0)
     return (dx * dx + dy * dy < radius * radius).any(axis=-1)

@@ -5,7 +5,7 @@ cells and the corridor below them make a 30 x 64 lattice) and its radius is at m
 so each cylinder lies inside its own cell. A beam's first hit is therefore in the first occupied
 cell along the beam whose cylinder it meets: the cells a ray crosses come in order of distance
 along it, and a hit inside a cell is nearer than any point of a cell crossed later. So instead of
-testing each beam against all ~300 cylinders (:mod:`barn_nav.sim.lidar_kernel`), each beam walks
+testing each beam against all ~300 cylinders (:func:`barn_nav.sim.lidar.ray_circle_ranges`), each beam walks
 its cells (Amanatides and Woo's traversal), reads one bit per cell from a bitmask of the env's
 occupied cells, tests the one cylinder of each occupied cell and stops at the first hit. In a
 BARN field that is tens of cells per beam.
@@ -15,10 +15,12 @@ The hit of a cell's cylinder is the smallest non-negative root of the ray-circle
 first cell visited. Ranges are capped at ``max_range``; a beam leaving the lattice hits nothing more.
 
 Occupancy is one int32 word per lattice row (``y``), bit ``i`` for column ``i`` (``x``): a
-lattice has at most 31 columns. The march is written once (:func:`_march`) and runs either as
-one Pallas kernel (a grid of ``E`` envs x ``BB`` beams per program; each program loops until
-its last beam stops; on a GPU through Triton, elsewhere in Pallas' interpreter) or in XLA
-(:func:`lattice_ranges_xla`, a ``while`` loop over the whole batch).
+lattice has at most 31 columns. The march (:func:`march`) runs as one Pallas kernel,
+:func:`lattice_ranges`: a grid of ``E`` envs x ``BB`` beams per program, each program looping until
+its last beam stops; on a GPU through Triton, elsewhere in Pallas' interpreter (slow: for tests).
+This is the ``mjx`` backend's lidar on a GPU. (In XLA the march is one ``while`` loop over the
+whole batch that runs until the batch's longest beam stops, slower than the kernel on a GPU and
+than :func:`barn_nav.sim.lidar.ray_circle_ranges` on the CPU: ``benchmarks/lidar_variants.py``.)
 """
 
 from __future__ import annotations
@@ -30,14 +32,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-#: envs and beams per program of the kernel (powers of two), and warps per program. Timed on an H100
-#: (``docs/benchmarks.md``, eleventh session): one warp of 32 beams was the fastest of twelve blocks at
-#: 4096 and 16384 envs (0.23 and 0.87 ms per scan; 1 x 256 beams, 4 warps: 0.47 and 1.80 ms): the
-#: fewer beams a program holds, the sooner its loop ends after its own longest beam
+#: envs and beams per program of the kernel (powers of two), and warps per program: one warp of 32 beams,
+#: because a program loops until its own longest beam stops, so the fewer beams it holds the sooner it
+#: ends (H100, 16384 envs: 0.87 ms per scan against 1.80 ms for 1 x 256 beams in 4 warps; docs/benchmarks.md)
 BLOCK_ENVS = 1
 BLOCK_BEAMS = 32
 NUM_WARPS = 1
-#: cells each beam advances between two checks of whether any beam of the program still marches
+#: cells each beam advances between two checks of whether any beam of the program still marches (the
+#: check is a reduction over the block; checking every 1-8 cells timed about the same)
 CELLS_PER_CHECK = 4
 
 
@@ -118,13 +120,15 @@ def near_cylinders(lattice: Lattice, words, xy, reach: float):
     return centres.reshape(xy.shape[0], w * w, 2)
 
 
-def _march(ox, oy, dx, dy, row_word, lattice: Lattice, radius: float, max_range: float, any_active,
-           cells_per_check: int = CELLS_PER_CHECK):
+def march(ox, oy, dx, dy, row_word, lattice: Lattice, radius: float, max_range: float, any_active,
+          cells_per_check: int = CELLS_PER_CHECK):
     """First hit along rays ``o + t d`` (``t >= 0``, ``|d| = 1``), every argument ``[..]`` (same shape).
 
     ``row_word(iy)`` returns the occupancy word of row ``iy`` (int32, same shape, ``iy`` in range)
-    for each ray's env; ``any_active(active)`` reduces a bool array to a scalar bool.
-    Returns the ranges (m), at most ``max_range``.
+    for each ray's env; ``any_active(active)`` reduces a bool array to a scalar bool. Every ray
+    takes ``cells_per_check`` cells per loop step, and the loop runs until no ray is active.
+    Returns the ranges (m), at most ``max_range``. The kernel of :func:`lattice_ranges` runs it on
+    one block of rays.
     """
     h, nx, ny = lattice.cell, lattice.nx, lattice.ny
     x1, y1 = lattice.x0 + nx * h, lattice.y0 + ny * h
@@ -183,7 +187,7 @@ def _march(ox, oy, dx, dy, row_word, lattice: Lattice, radius: float, max_range:
     return state[4]
 
 
-def _directions(cos_yaw, sin_yaw, cos_a, sin_a):
+def beam_directions(cos_yaw, sin_yaw, cos_a, sin_a):
     """World beam directions of lasers at headings ``(cos_yaw, sin_yaw) [E, 1]``, beams ``[1, BB]``."""
     return cos_yaw * cos_a - sin_yaw * sin_a, sin_yaw * cos_a + cos_yaw * sin_a
 
@@ -194,7 +198,7 @@ def _kernel(ox_ref, oy_ref, cy_ref, sy_ref, words_ref, cos_ref, sin_ref, out_ref
     e, bb = out_ref.shape
     ox = jnp.broadcast_to(ox_ref[...][:, None], (e, bb))
     oy = jnp.broadcast_to(oy_ref[...][:, None], (e, bb))
-    dx, dy = _directions(cy_ref[...][:, None], sy_ref[...][:, None], cos_ref[...][None, :], sin_ref[...][None, :])
+    dx, dy = beam_directions(cy_ref[...][:, None], sy_ref[...][:, None], cos_ref[...][None, :], sin_ref[...][None, :])
     env = jax.lax.broadcasted_iota(jnp.int32, (e, bb), 0)
 
     def row_word(iy):
@@ -203,7 +207,7 @@ def _kernel(ox_ref, oy_ref, cy_ref, sy_ref, words_ref, cos_ref, sin_ref, out_ref
     def any_active(active):
         return jnp.max(active.astype(jnp.int32)) > 0
 
-    out_ref[...] = _march(ox, oy, dx, dy, row_word, lattice, radius, max_range, any_active, cells_per_check)
+    out_ref[...] = march(ox, oy, dx, dy, row_word, lattice, radius, max_range, any_active, cells_per_check)
 
 
 def _next_pow2(n: int) -> int:
@@ -256,19 +260,3 @@ def lattice_ranges(origin, yaw, words, angles, *, lattice: Lattice, radius: floa
         **params,
     )(*per_env, words, *beams)
     return ranges[:n, :b]
-
-
-@partial(jax.jit, static_argnames=("lattice", "radius", "max_range"))
-def lattice_ranges_xla(origin, yaw, words, angles, *, lattice: Lattice, radius: float, max_range: float):
-    """:func:`lattice_ranges` in XLA: the march over the whole ``[N, B]`` batch in one ``while`` loop."""
-    n = origin.shape[0]
-    ox = jnp.broadcast_to(origin[:, :1].astype(jnp.float32), (n, angles.shape[0]))
-    oy = jnp.broadcast_to(origin[:, 1:].astype(jnp.float32), ox.shape)
-    dx, dy = _directions(jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None], jnp.cos(angles)[None], jnp.sin(angles)[None])
-    words = words.astype(jnp.int32)
-
-    def row_word(iy):
-        return jnp.take_along_axis(words, iy, axis=1)
-
-    return _march(ox, oy, dx.astype(jnp.float32), dy.astype(jnp.float32), row_word, lattice, radius, max_range,
-                  jnp.any)

@@ -10,10 +10,8 @@ every substep, and the lidar is the exact 2D ray-circle cast once per control st
 MJX is the single source of geometry: the slot scene of :func:`barn_nav.mjcf.compile_slot_scene`
 goes through ``mjx.put_model`` and :class:`SceneConstants` reads the footprint box, the laser
 site, the beam directions (rangefinder site frames), the cylinder radius, the range cutoff and
-the fixed cylinders from it. With ``SimConfig.mjx_kinematics`` the laser pose each step comes
-from ``mjx.kinematics`` of that model instead of the closed-form transform (same numbers).
-The MJX copy of the model has collisions switched off (MJX has no box-cylinder pair and the
-backend never asks MJX for contacts).
+the fixed cylinders from it. The MJX copy of the model has collisions switched off (MJX has no
+box-cylinder pair and the backend never asks MJX for contacts).
 
 Layers: :class:`SimState` (a pytree held on the device), :class:`MjxSim` (pure functions
 ``reset``, ``step``, ``rollout`` over states, jit-able) and :class:`MjxBackend` (the torch
@@ -170,18 +168,10 @@ class MjxSim:
     def __init__(self, sim: SimConfig, reward: RewardConfig, mj_model: mujoco.MjModel, device=None):
         self.sim, self.reward = sim, reward
         self.num_slots = sim.max_interior_obstacles
-        #: obstacles per chunk of the ray caster on this device (``SimConfig.lidar_chunk`` resolved)
-        platform = (device or jax.devices()[0]).platform
-        self.lidar_chunk = sim.lidar_chunk_on(platform)
-        #: ``"xla"`` or ``"pallas"`` (``SimConfig.lidar_kernel`` resolved)
-        self.lidar_kernel = sim.lidar_kernel_on(platform)
-        #: whether the Pallas kernel runs in Pallas' interpreter (off the GPU) rather than compiled
-        self.lidar_kernel_interpreted = platform not in ("gpu", "cuda")
-        #: ``"brute"`` or ``"lattice"`` (``SimConfig.lidar_method`` resolved)
-        self.lidar_method = sim.lidar_method_on(platform)
+        #: whether JAX runs on a GPU here, which picks the lidar (:meth:`scan`)
+        self.on_gpu = (device or jax.devices()[0]).platform in ("gpu", "cuda")
         mj_model = _without_contacts(mj_model)
         self.model = mjx.put_model(mj_model, device=device)
-        self.laser_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, mjcf.LASER_SITE)
         with jax.default_device(device) if device is not None else contextlib.nullcontext():
             self.scene = SceneConstants.from_model(mj_model, self.model, self.num_slots)
             #: the lattice every cylinder of the scene sits on (fixed ones and every slot's cell)
@@ -239,75 +229,54 @@ class MjxSim:
                         route_field=self.route_fields(grids))
 
     def laser_pose(self, pose):
-        """Laser origin ``[N, 2]`` and heading ``[N]`` of robot poses ``[N, 3]``."""
-        if self.sim.mjx_kinematics:
-            data = jax.vmap(self._kinematics)(pose)
-            xmat = data.site_xmat[:, self.laser_site]
-            return data.site_xpos[:, self.laser_site, :2], jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0])
+        """Laser origin ``[N, 2]`` and heading ``[N]`` of robot poses ``[N, 3]`` (the laser site's rigid offset)."""
         return _body_point(pose, self.scene.laser_xy), pose[:, 2]
 
-    def _kinematics(self, qpos):
-        data = mjx.make_data(self.model).replace(qpos=qpos)
-        return mjx.kinematics(self.model, data)
-
-    def scan(self, pose, obstacles, chunk: int | None = None, obstacles_first: bool | None = None,
-             skip_parked: bool | None = None, disjoint: bool | None = None, shared_pose: bool = False,
-             kernel: str | None = None, method: str | None = None, words=None):
+    def scan(self, pose, obstacles, words=None, shared_pose: bool = False):
         """Lidar ranges ``[N, B]`` at poses ``[N, 3]`` among fixed + slot cylinders ``[N, K, 2]``.
 
-        ``method``, ``kernel``, ``chunk``, ``obstacles_first``, ``skip_parked`` and ``disjoint`` override
-        the ``SimConfig.lidar_*`` settings of the same names (for benchmarks of the ray caster's
-        variants; the last four apply to ``method="brute", kernel="xla"``).
-        ``shared_pose``: every row is at ``pose[0]`` (a reset's start pose), so the fixed cylinders
+        The fastest lidar of this device's platform, the same ranges up to float32 rounding at
+        tangents: on a GPU :meth:`scan_lattice` (the march as one Pallas kernel; H100, 16384 envs:
+        0.87 ms per scan against 3.26 ms for every cylinder in a Pallas kernel and 6.4 ms in XLA,
+        ``docs/benchmarks.md``), elsewhere :meth:`scan_cylinders` (Pallas only interprets kernels off
+        the GPU, and the march in XLA is about twice as slow on the CPU). ``benchmarks/lidar_variants.py``
+        times every variant.
+        ``words``: the :meth:`occupancy` of ``obstacles`` when the caller has it (the march reads it).
+        ``shared_pose``: every row is at ``pose[0]`` (a reset's start pose; see :meth:`scan_cylinders`).
+        """
+        if self.on_gpu:
+            return self.scan_lattice(pose, obstacles, words)
+        return self.scan_cylinders(pose, obstacles, shared_pose)
+
+    def scan_cylinders(self, pose, obstacles, shared_pose: bool = False):
+        """:meth:`scan` by testing every beam against every fixed and occupied slot cylinder, in XLA.
+
+        :func:`~barn_nav.sim.lidar.ray_circle_ranges` in chunks; the slot loop stops after the
+        batch's fullest task. ``shared_pose``: every row is at ``pose[0]``, so the fixed cylinders
         are cast from one row. Under ``jit`` that row is a constant, which XLA folds at compile time
         (cheap for one row, seconds for a batch of 16384).
-        ``words``: the :meth:`occupancy` of ``obstacles`` when the caller has it (the lattice method reads it).
         """
-        kernel = self.lidar_kernel if kernel is None else kernel
-        if (self.lidar_method if method is None else method) == "lattice":
-            return self._scan_lattice(pose, obstacles, kernel, words)
-        if kernel == "pallas":
-            return self._scan_kernel(pose, obstacles)
-        sim = self.sim
-        chunk = self.lidar_chunk if chunk is None else chunk
-        first = sim.lidar_obstacles_first if obstacles_first is None else obstacles_first
-        skip = sim.lidar_skip_parked if skip_parked is None else skip_parked
-        disjoint = sim.lidar_disjoint if disjoint is None else disjoint
         origin, yaw = self.laser_pose(pose)
         s = self.scene
         at = slice(0, 1) if shared_pose else slice(None)
-        fixed = lidar.ray_circle_ranges(origin[at], yaw[at], s.fixed, s.beam_angles, s.radius, s.max_range,
-                                        chunk=chunk, obstacles_first=first, disjoint=disjoint)
+        fixed = lidar.ray_circle_ranges(origin[at], yaw[at], s.fixed, s.beam_angles, s.radius, s.max_range)
         # occupied slots come first in every row: cast only up to the batch's fullest task
-        occupied = _occupied_slots(obstacles).max() if skip else None
         slots = lidar.ray_circle_ranges(origin, yaw, obstacles, s.beam_angles, s.radius, s.max_range,
-                                        chunk=chunk, num_valid=occupied, obstacles_first=first, disjoint=disjoint)
+                                        num_valid=_occupied_slots(obstacles).max())
         return jnp.minimum(fixed, slots)
 
-    def _scan_kernel(self, pose, obstacles):
-        """:meth:`scan` by the Pallas kernel: fixed and slot cylinders in one ``[N, F + K]`` walk.
+    def scan_lattice(self, pose, obstacles, words=None):
+        """:meth:`scan` by marching the lattice (:func:`~barn_nav.sim.lidar_lattice.lattice_ranges`).
 
-        (A reset's shared start pose needs no special case: XLA does not fold the kernel's call.)
+        One Pallas kernel, compiled through Triton on a GPU and run by Pallas' interpreter
+        elsewhere (slowly: for tests). XLA does not fold the kernel's call, so a reset's shared
+        start pose needs no special case.
         """
-        s, n = self.scene, pose.shape[0]
-        origin, yaw = self.laser_pose(pose)
-        fixed = jnp.broadcast_to(s.fixed, (n, *s.fixed.shape))
-        centres = jnp.concatenate([fixed, obstacles.astype(jnp.float32)], axis=1)
-        # occupied slots come first in every row: cast against the fixed ones and those
-        counts = s.fixed.shape[0] + _occupied_slots(obstacles)
-        return lidar.ray_circle_ranges_kernel(origin, yaw, centres, s.beam_angles, counts, s.radius, s.max_range,
-                                              interpret=self.lidar_kernel_interpreted)
-
-    def _scan_lattice(self, pose, obstacles, kernel: str, words=None):
-        """:meth:`scan` by marching the lattice (:mod:`barn_nav.sim.lidar_lattice`), in Pallas or XLA."""
         s = self.scene
         origin, yaw = self.laser_pose(pose)
         words = self.occupancy(obstacles) if words is None else words
-        args = dict(lattice=self.lattice, radius=s.radius, max_range=s.max_range)
-        if kernel == "pallas":
-            return lidar_lattice.lattice_ranges(origin, yaw, words, s.beam_angles,
-                                                interpret=self.lidar_kernel_interpreted, **args)
-        return lidar_lattice.lattice_ranges_xla(origin, yaw, words, s.beam_angles, **args)
+        return lidar_lattice.lattice_ranges(origin, yaw, words, s.beam_angles, lattice=self.lattice, radius=s.radius,
+                                            max_range=s.max_range, interpret=not self.on_gpu)
 
     def occupancy(self, obstacles):
         """Occupied lattice cells ``[N, ny]`` int32 (:func:`~barn_nav.sim.lidar_lattice.occupancy`), fixed cylinders included."""
