@@ -3,7 +3,7 @@
 Layout of ``runs/<date>_<time>_<method>_s<seed>/``::
 
     config.yaml          the resolved configuration the run was started with
-    meta.json            git commit, dirty flag, start time, host, versions
+    meta.json            gcl version, git commit and dirty flag (from a checkout), start time, host, versions
     metrics.csv          one row per training iteration (see gcl.logging)
     checkpoints/last.pt  the latest iteration-boundary checkpoint (atomic replace)
     eval/<split>.json    final evaluation results; eval/<split>.md the same as a table
@@ -27,6 +27,7 @@ from typing import Any
 
 import torch
 
+from gcl import __version__
 from gcl.errors import UserError
 
 CHECKPOINT_NAME = "last.pt"
@@ -141,13 +142,18 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     return Path(path)
 
 
-def write_meta(run: RunDir, repo: str | os.PathLike, extra: dict[str, Any] | None = None) -> None:
-    """Record git commit, start time, host and library versions in ``meta.json``."""
+def write_meta(run: RunDir, repo: str | os.PathLike | None, extra: dict[str, Any] | None = None) -> None:
+    """Record the gcl version, git commit, start time, host and library versions in ``meta.json``.
+
+    ``repo`` is the git checkout gcl runs from (:func:`gcl.resources.checkout_root`), or
+    ``None`` for an installed package, whose ``git`` entry is then ``{"commit": null, "dirty": null}``.
+    """
     import tensordict
     import torchrl
 
     meta = {
-        "git": git_info(repo),
+        "gcl": __version__,
+        "git": git_info(repo) if repo is not None else {"commit": None, "dirty": None},
         "started": _dt.datetime.now().isoformat(timespec="seconds"),
         "host": platform.node(),
         "python": platform.python_version(),

@@ -46,9 +46,10 @@ from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task
 from gcl.logging import RunLogger
 from gcl.models import ModelConfig, make_agent_modules
 from gcl.ppo import PPOAgent, PPOConfig, TrainingDiverged
+from gcl.resources import checkout_root
 from gcl.runs import create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta, write_text_atomic
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = checkout_root()
 
 #: fractions of training at which pictures of the tasks being trained on are saved
 SNAPSHOT_FRACTIONS = (0.25, 0.5, 0.75, 1.0)

@@ -32,10 +32,11 @@ import numpy as np
 
 from barn_nav import geometry as G
 from barn_nav.maps.taskset import TaskError, validate_grids
+from barn_nav.resources import asset_path
 from barn_nav.sim.config import SimConfig
 
-#: the robot template (repository ``assets/``)
-ROBOT_XML: Path = Path(__file__).resolve().parents[2] / "assets" / "jackal.xml"
+#: the robot template (repository ``assets/``, installed as ``barn_nav.assets``)
+ROBOT_XML: Path = asset_path("jackal.xml")
 
 ROBOT_BODY = "base"
 CHASSIS_GEOM = "chassis"

@@ -22,8 +22,9 @@ import sys
 from pathlib import Path
 
 from gcl.errors import UserError
+from gcl.resources import config_path
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+CONFIG_DIR = config_path()
 MULTIRUN_FLAGS = ("-m", "--multirun")
 
 USAGE = """usage: gcl train [-m] [key=value ...]

@@ -24,8 +24,9 @@ import numpy as np
 import torch
 
 from gcl.errors import UserError
+from gcl.resources import config_path
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "vae"
+CONFIG_DIR = config_path("vae")
 
 
 def load_config(name: str, overrides: list[str]):

@@ -20,7 +20,8 @@ the defaults are :class:`MethodConfig`'s):
     path-length-sorted training tasks.
 ``vae``
     ``checkpoint`` (path; relative paths are tried from the working directory,
-    then from the project root), ``repair_tries``, ``repair_sigma``.
+    then the shipped files: :func:`gcl.resources.resolve_path`), ``repair_tries``,
+    ``repair_sigma``.
 ``teacher``
     :class:`gcl.teacher.TeacherConfig` fields (``history``, ``state``,
     ``task_in_state``, ``perf_in_state``, ``ppo`` ...).
@@ -32,7 +33,6 @@ the defaults are :class:`MethodConfig`'s):
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -44,11 +44,11 @@ from gcl.curriculum.samplers import (EpsilonMixtureSampler, OrderedTaskSampler, 
 from gcl.curriculum.transform import CurriculumTransform
 from gcl.errors import UserError
 from gcl.regret import REGRET_KINDS
+from gcl.resources import resolve_path
 from gcl.teacher import Teacher, TeacherConfig
 from gcl.vae import DecodeConfig, TaskDecoder, TaskVAE
 
 SAMPLERS = ("uniform", "ordered", "teacher")
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,14 +95,6 @@ class MethodConfig:
         if out.sampler == "teacher" and not out.antagonist:
             raise UserError(f"method {out.name}: the teacher's reward is regret, which needs antagonist: true")
         return out
-
-
-def resolve_path(path: str | Path) -> Path:
-    """An absolute path, a path relative to the working directory, or else one relative to the project root."""
-    path = Path(path).expanduser()
-    if path.is_absolute() or path.exists():
-        return path
-    return PROJECT_ROOT / path
 
 
 def interior_density(grids: torch.Tensor) -> torch.Tensor:

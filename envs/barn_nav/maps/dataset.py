@@ -18,6 +18,7 @@ from barn_nav.geometry import CELL, FIELD_X0, FIELD_Y0, GRID_SIZE
 from barn_nav.maps.generator import generate_taskset, hollow, parameter_pairs
 from barn_nav.maps.paths import shortest_paths
 from barn_nav.maps.taskset import SPLITS, TaskError, TaskSet
+from barn_nav.resources import asset_path
 
 #: fraction of each parameter pair's maps that goes to the train split
 TRAIN_FRACTION: float = 0.7
@@ -28,7 +29,7 @@ DEFAULT_SIZE: int = 300
 #: tolerance of the half-up rounding of train shares (0.7 * 25 must round like 17.5)
 _ROUND_EPS: float = 1e-9
 #: the shipped default set (repository ``assets/``)
-DEFAULT_TASKSET_PATH: Path = Path(__file__).resolve().parents[3] / "assets" / "barn_default.npz"
+DEFAULT_TASKSET_PATH: Path = asset_path("barn_default.npz")
 
 
 def train_counts(sizes: np.ndarray, rng: np.random.Generator, train_fraction: float = TRAIN_FRACTION) -> np.ndarray:
