@@ -77,7 +77,7 @@ def test_compare_with_real(capsys):
         pytest.skip(f"real BARN data not found at {BARN} (../shared/barn next to the checkout)")
     assert main(["maps", "compare", str(BARN / "barn300.npz")]) == 0
     out = capsys.readouterr().out
-    assert "| default | 300 |" in out and "| 167.08 |" in out and out.count("\n") == 2 + 1 + 12
+    assert "| default | 300 | obstacle cells |" in out and "| 167.083 |" in out and out.count("\n") == 2 + 7 + 1 + 2 + 12
 
 
 def _error_line(capsys) -> str:

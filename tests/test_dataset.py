@@ -1,7 +1,8 @@
-"""The shipped default set: reproducible bytes, stratified split, agreement with real BARN."""
+"""The shipped default set: reproducible bytes, BARN's route rule, stratified split, agreement with real BARN."""
 
 import subprocess
 import sys
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 
 from barn_nav.maps import TaskError
 from barn_nav.maps.dataset import (
+    COMPARED,
     DEFAULT_TASKSET_PATH,
     assign_split,
     build_default_taskset,
@@ -18,7 +20,7 @@ from barn_nav.maps.dataset import (
     resolve_taskset,
     train_counts,
 )
-from barn_nav.maps.generator import generate_taskset, hollow, parameter_pairs
+from barn_nav.maps.generator import cellular_automaton, generate_taskset, hollow, parameter_pairs
 from barn_nav.maps.paths import ROUTE_INFLATION, has_inflated_route, has_route
 
 BARN = Path(__file__).resolve().parents[2] / "shared" / "barn"
@@ -51,6 +53,36 @@ def test_default_design_is_25_accepted_maps_per_pair(default):
     np.testing.assert_array_equal(counts, 25)
     assert has_inflated_route(default.grids).all()
     assert default.grids[:, 1:29].sum(axis=(1, 2)).max() <= 340  # fits the simulator's obstacle slots
+
+
+def barn_flood_fill_route(grid: np.ndarray, inflation: int = 2) -> bool:
+    """Statement of BARN's acceptance, one cell at a time: a cell is open when no obstacle lies
+    in the ``2 inflation + 1`` square around it (beyond the wall rows: obstacles, beyond the open
+    edges: none); flood-fill the open cells from the entry column over the four cardinal
+    neighbours and see whether the fill reaches the exit column."""
+    n, k = grid.shape[0], inflation
+    outside = np.pad(np.pad(grid, ((k, k), (0, 0)), constant_values=True), ((0, 0), (k, k)))
+    is_open = {(r, c): not outside[r : r + 2 * k + 1, c : c + 2 * k + 1].any() for r in range(n) for c in range(n)}
+    seen = {(r, 0) for r in range(n) if is_open[r, 0]}
+    queue = deque(seen)
+    while queue:
+        r, c = queue.popleft()
+        for cell in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+            if is_open.get(cell, False) and cell not in seen:
+                seen.add(cell)
+                queue.append(cell)
+    return any(c == n - 1 for _, c in seen)
+
+
+def test_every_shipped_map_has_a_4_connected_route_2_cells_clear(default):
+    """BARN's rule, checked cell by cell on every map of the shipped set (and on a diagonal
+    squeeze, which it rejects)."""
+    from test_paths import diagonal_squeeze
+
+    assert not barn_flood_fill_route(diagonal_squeeze())
+    assert all(barn_flood_fill_route(grid) for grid in default.grids)
+    raw = cellular_automaton(np.random.default_rng(2), 40, 0.25, 3)
+    np.testing.assert_array_equal([barn_flood_fill_route(g) for g in raw], has_inflated_route(raw))
 
 
 def test_split_is_stratified_210_90(default):
@@ -110,8 +142,8 @@ def test_generated_set_agrees_with_real_barn(default):
     rows = compare_with_real(default, real)
     overall = rows[0]
     assert overall["group"] == "all" and len(rows) == 1 + 12
-    assert abs(overall["gen_cells"] / overall["real_cells"] - 1) < 0.05
-    assert abs(overall["gen_length"] / overall["real_length"] - 1) < 0.05
+    for key, _ in COMPARED:  # cells, path length and the five difficulty metrics
+        assert abs(overall[f"gen_{key}"] / overall[f"real_{key}"] - 1) < 0.05, key
 
 
 def test_published_worlds_fix_the_acceptance_rule():

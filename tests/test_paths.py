@@ -1,4 +1,4 @@
-"""Routes: C-space raster, has_route / shortest_paths agreement, exact lengths, real worlds."""
+"""Routes: C-space raster, has_route / shortest_paths agreement, exact lengths, BARN's clearance rule, real worlds."""
 
 from pathlib import Path
 
@@ -14,6 +14,7 @@ from barn_nav.maps.paths import (
     RASTER_STEP,
     START_ROW,
     cspace_free,
+    has_inflated_route,
     has_route,
     path_length,
     shortest_paths,
@@ -70,7 +71,7 @@ def test_has_route_and_shortest_paths_agree(random_grids):
         np.testing.assert_allclose(path[0], START_XY)
         np.testing.assert_allclose(path[-1], GOAL_XY)
         assert length == pytest.approx(path_length(path))
-        assert clearance(path, scene_cylinders(grid)) > CSPACE_RADIUS - 0.005
+        assert clearance(path, scene_cylinders(grid)) > CSPACE_RADIUS  # raster edges are clear segments
 
 
 def test_empty_field_is_the_straight_line():
@@ -104,7 +105,8 @@ def test_gap_width(gap, passable):
 
 def test_diagonal_gap_is_passable():
     """A diagonal wall (r = c) with cylinders (12, 12) and (15, 15) 3 diagonal cells apart
-    (0.636 m): the gap's midpoint lies off the lattice, on the half-lattice raster."""
+    (0.636 m): the gap's midpoint lies off the lattice, on the half-lattice raster, and its free
+    nodes touch only diagonally, so the robot's route needs the 8-connected raster."""
     grid = open_field()
     diagonal = np.arange(1, 29)
     grid[diagonal, diagonal] = True
@@ -112,6 +114,70 @@ def test_diagonal_gap_is_passable():
     grid[[13, 14], [13, 14]] = False
     assert has_route(grid)[0]
     assert np.isfinite(shortest_paths(grid)[0][0])
+    free = cspace_free(grid[None], ENTRY_ROW, EXIT_ROW)[0]
+    labels, _ = ndimage.label(free)  # 4-connected
+    assert not np.intersect1d(labels[:, 0][labels[:, 0] > 0], labels[:, -1]).size
+
+
+def test_raster_edges_between_free_nodes_are_clear_segments(random_grids):
+    """Every 8-neighbour edge of the C-space raster between two free nodes keeps more than
+    ``CSPACE_RADIUS`` from every cylinder centre over its whole length (the closest is 0.30 m)."""
+    x = FIELD_X0 + RASTER_STEP * np.arange(59)
+    y = FIELD_Y0 + RASTER_STEP * np.arange(START_ROW, EXIT_ROW + 1)
+    closest = np.inf
+    for grid, free in zip(random_grids[::6], cspace_free(random_grids[::6], START_ROW, EXIT_ROW)):
+        centres = scene_cylinders(grid)
+        for di, dk in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            tail = free[: 59 - di, max(0, -dk) : free.shape[1] - max(0, dk)]
+            head = free[di:, max(0, dk) : free.shape[1] - max(0, -dk)]
+            i, k = np.nonzero(tail & head)
+            k = k + max(0, -dk)
+            a, d = np.stack([x[i], y[k]], 1), np.array([di, dk]) * RASTER_STEP
+            t = np.clip(((centres[None] - a[:, None]) @ d) / (d @ d), 0.0, 1.0)  # [E, M]
+            gap = np.hypot(*np.moveaxis(a[:, None] + t[..., None] * d - centres[None], -1, 0))
+            closest = min(closest, float(gap.min()))
+    assert CSPACE_RADIUS < closest == pytest.approx(0.30)
+
+
+def diagonal_squeeze() -> np.ndarray:
+    """A wall of cylinders along the anti-diagonal ``r + c = 29``, its gap cells r = 13..16 left
+    out. Inflated by 2 cells, the only free cells on either side of the gap that touch are
+    (14, 14) and (15, 15), diagonally: both cells they share, (14, 15) and (15, 14), are
+    inflated by the wall cylinders (12, 17) and (17, 12)."""
+    grid = open_field()
+    rows = np.array([r for r in range(1, 29) if not 13 <= r <= 16])
+    grid[rows, 29 - rows] = True
+    return grid
+
+
+def test_diagonal_squeeze_between_inflated_cells_is_rejected():
+    """BARN's flood fill joins the inflated map's free cells over the four cardinal neighbours
+    only: a map whose only passage is a corner between two inflated cells has no route 2 cells
+    clear, although the 8-connected inflated lattice and the robot's C-space both pass it."""
+    from barn_nav.maps.generator import acceptable
+
+    grid = diagonal_squeeze()
+    assert not has_inflated_route(grid)[0] and not acceptable(grid[None])[0]
+    assert has_route(grid)[0]  # the gap is 1.06 m wide: the robot gets through head-on
+    inflated = ndimage.binary_dilation(np.pad(grid, ((2, 2), (0, 0)), constant_values=True),
+                                       np.ones((5, 5), bool))[2:-2]
+    labels, _ = ndimage.label(~inflated, structure=np.ones((3, 3), bool))  # 8-connected: passes
+    assert np.intersect1d(labels[:, 0][labels[:, 0] > 0], labels[:, -1]).size
+    assert not inflated[14, 14] and not inflated[15, 15] and inflated[14, 15] and inflated[15, 14]
+    grid[12, 17] = False  # frees (14, 15): a cardinal passage
+    assert has_inflated_route(grid)[0]
+
+
+@pytest.mark.parametrize("inflation", [1, 2])
+def test_inflated_route_implies_the_robots_route(inflation):
+    """A 4-connected route ``inflation`` cells clear is a route of the C-space raster (the
+    generator's acceptance never hands the simulator a map it cannot drive)."""
+    rng = np.random.default_rng(11)
+    grids = np.concatenate([cellular_automaton(rng, 400, p, s) for p in (0.20, 0.25, 0.30) for s in (1, 3)])
+    inflated = has_inflated_route(grids, inflation)
+    routable = has_route(grids)
+    assert 0.05 < inflated.mean() < routable.mean() < 1.0
+    assert routable[inflated].all()
 
 
 def test_bad_input_raises():

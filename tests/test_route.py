@@ -42,6 +42,23 @@ def test_route_from_start_matches_the_planner_on_real_maps():
     assert np.all(ratio > 0.99) and np.all(ratio < 1.08), ratio
 
 
+def test_start_is_reachable_exactly_when_has_route_says_so():
+    """The route field and the robot's route check are one notion of "has a route": on dense
+    automaton maps (some blocked) the start's route distance is finite exactly where
+    ``has_route`` holds, and every map the generator accepts has one."""
+    from barn_nav.maps.generator import acceptable, cellular_automaton
+
+    rng = np.random.default_rng(5)
+    grids = np.concatenate([cellular_automaton(rng, 12, p, 2) for p in (0.20, 0.30)])
+    routable, accepted = has_route(grids), acceptable(grids)
+    assert 0 < accepted.sum() < routable.sum() < len(grids)
+    field = route.route_field(grids, np)
+    start = np.tile(np.array([G.START_XY]), (len(grids), 1))
+    reached = route.route_distance(field, start, np) < route.UNREACHABLE
+    np.testing.assert_array_equal(reached, routable)
+    assert reached[accepted].all()
+
+
 def test_open_field_route_is_the_straight_line():
     field = route.route_field(G.open_field()[None], np)
     points = np.array([[-2.25, 3.0], [-2.25, 8.0], [-1.0, 10.0]])

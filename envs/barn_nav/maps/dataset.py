@@ -3,9 +3,10 @@
 ``default_taskset()`` loads ``assets/barn_default.npz``, which
 ``build_default_taskset(seed=0)`` reproduces byte for byte (``gcl maps build``).
 
-Comparison with the published worlds (the table in ``docs/maps.md``)::
+Comparison with the published worlds (obstacle cells, path length and BARN's five difficulty
+metrics; the table in ``docs/maps.md``)::
 
-    gcl maps compare /path/to/barn300.npz --per-pair
+    gcl maps compare /path/to/barn300.npz [--tasks FILE] [--equal-draws]
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from barn_nav.geometry import CELL, FIELD_X0, FIELD_Y0, GRID_SIZE
 from barn_nav.maps.generator import generate_taskset, hollow, parameter_pairs
 from barn_nav.maps.paths import shortest_paths
-from barn_nav.maps.taskset import SPLITS, TaskError, TaskSet
+from barn_nav.maps.taskset import METRIC_NAMES, SPLITS, TaskError, TaskSet
 
 #: fraction of each parameter pair's maps that goes to the train split
 TRAIN_FRACTION: float = 0.7
@@ -119,41 +120,74 @@ def load_barn300(path: str | Path) -> np.ndarray:
     return grids
 
 
+#: quantities of the generated-vs-real table: (row key, heading)
+COMPARED: tuple[tuple[str, str], ...] = (
+    ("cells", "obstacle cells"),
+    ("length", "shortest path (m)"),
+    ("distance_closest_obstacle", "distance to closest obstacle (m)"),
+    ("average_visibility", "average visibility (m)"),
+    ("dispersion", "dispersion (switches)"),
+    ("characteristic_dimension", "characteristic dimension (m)"),
+    ("tortuosity", "tortuosity"),
+)
+
+
+def _quantities(grids: np.ndarray, lengths: np.ndarray, metrics: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-map values of :data:`COMPARED`: hollowed obstacle cells, path length, the five metrics."""
+    out = {"cells": hollow(grids).sum(axis=(1, 2)).astype(np.float64), "length": lengths.astype(np.float64)}
+    out.update({name: metrics[:, k].astype(np.float64) for k, name in enumerate(METRIC_NAMES)})
+    return out
+
+
 def compare_with_real(generated: TaskSet, real_grids: np.ndarray, label: str = "all") -> list[dict]:
-    """Rows of the generated-vs-real table: mean obstacle cells and mean shortest path length.
+    """Rows of the generated-vs-real table: means of every :data:`COMPARED` quantity.
 
     Rows: the whole generated set (named ``label``), then one row per ``(p, s)`` pair of it (the
-    real worlds carry no parameters, so their columns are NaN). Generated cells are counted after
-    :func:`~barn_nav.maps.generator.hollow`, since the published worlds hold no enclosed
-    cylinders. Path lengths of both sets come from :func:`barn_nav.maps.paths.shortest_paths`.
+    real worlds carry no parameters, so their ``real_*`` values are NaN). Each row holds ``group``,
+    ``n`` and ``gen_<key>`` / ``real_<key>`` for the keys of :data:`COMPARED`. Obstacle cells are
+    counted after :func:`~barn_nav.maps.generator.hollow` (the published worlds hold no enclosed
+    cylinders; it leaves them unchanged); path lengths of both sets come from
+    :func:`barn_nav.maps.paths.shortest_paths` and the metrics from
+    :func:`barn_nav.maps.metrics.batch_difficulty_metrics` along those paths.
     """
-    real_len, _ = shortest_paths(real_grids)
-    real_cells = real_grids.sum(axis=(1, 2))
-    gen_len = generated.path_length.astype(np.float64)
-    if np.isnan(gen_len).any():
-        gen_len, _ = shortest_paths(generated.grids)
-    gen_cells = hollow(generated.grids).sum(axis=(1, 2))
-    rows = [dict(group=label, n=len(generated), gen_cells=gen_cells.mean(), real_cells=real_cells.mean(),
-                 gen_length=gen_len.mean(), real_length=real_len.mean())]
+    from barn_nav.maps.metrics import batch_difficulty_metrics
+
+    real_len, real_paths = shortest_paths(real_grids)
+    real = _quantities(real_grids, real_len, batch_difficulty_metrics(real_grids, real_paths))
+    gen_len, gen_metrics = generated.path_length.astype(np.float64), generated.metrics.astype(np.float64)
+    if np.isnan(gen_len).any() or np.isnan(gen_metrics).any():
+        gen_len, gen_paths = shortest_paths(generated.grids)
+        gen_metrics = batch_difficulty_metrics(generated.grids, gen_paths)
+    gen = _quantities(generated.grids, gen_len, gen_metrics)
+
+    def row(group: str, sel: np.ndarray, with_real: bool) -> dict:
+        out = {"group": group, "n": int(sel.sum())}
+        for key, _ in COMPARED:
+            out[f"gen_{key}"] = float(gen[key][sel].mean())
+            out[f"real_{key}"] = float(real[key].mean()) if with_real else np.nan
+        return out
+
+    rows = [row(label, np.ones(len(generated), bool), True)]
     for p, s in parameter_pairs():
-        sel = (np.isclose(generated.fill_prob, p)) & (generated.smooth_iters == s)
+        sel = np.isclose(generated.fill_prob, p) & (generated.smooth_iters == s)
         if sel.any():
-            rows.append(dict(group=f"{label}: p={p:.2f} s={s}", n=int(sel.sum()), gen_cells=gen_cells[sel].mean(),
-                             real_cells=np.nan, gen_length=gen_len[sel].mean(), real_length=np.nan))
+            rows.append(row(f"{label}: p={p:.2f} s={s}", sel, False))
     return rows
 
 
 def format_table(rows: list[dict]) -> str:
-    """A markdown table of :func:`compare_with_real` rows."""
-    def f(v):
-        return "" if np.isnan(v) else f"{v:.2f}"
-
-    lines = ["| group | n | cells (gen) | cells (real) | ratio | path m (gen) | path m (real) | ratio |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(
-            f"| {r['group']} | {r['n']} | {f(r['gen_cells'])} | {f(r['real_cells'])} | "
-            f"{f(r['gen_cells'] / r['real_cells'])} | {f(r['gen_length'])} | {f(r['real_length'])} | "
-            f"{f(r['gen_length'] / r['real_length'])} |"
-        )
+    """Markdown of :func:`compare_with_real` rows: one generated-vs-real table per whole set (one
+    line per quantity), then the per-pair means of the generated maps."""
+    whole = [r for r in rows if np.isfinite(r["real_cells"])]
+    pairs = [r for r in rows if not np.isfinite(r["real_cells"])]
+    lines = ["| set | n | quantity | generated | real | ratio |", "|---|---|---|---|---|---|"]
+    for r in whole:
+        for key, heading in COMPARED:
+            gen, real = r[f"gen_{key}"], r[f"real_{key}"]
+            lines.append(f"| {r['group']} | {r['n']} | {heading} | {gen:.3f} | {real:.3f} | {gen / real:.3f} |")
+    if pairs:
+        lines += ["", "| group | n | " + " | ".join(h for _, h in COMPARED) + " |",
+                  "|---|---|" + "---|" * len(COMPARED)]
+        for r in pairs:
+            lines.append(f"| {r['group']} | {r['n']} | " + " | ".join(f"{r[f'gen_{k}']:.2f}" for k, _ in COMPARED) + " |")
     return "\n".join(lines)

@@ -12,10 +12,11 @@ The automaton (Perille et al. 2020, the BARN world generator):
    (``r = -1``, ``r = 30``) count as filled, neighbours beyond the open edges
    (``c = -1``, ``c = 30``: the field's entry and exit sides) count as empty.
    The wall rows are filled again after every pass.
-3. **Reject** maps without a route clear of obstacles by ``ROUTE_INFLATION`` (2) lattice
-   cells (:func:`barn_nav.maps.paths.has_inflated_route`; the robot's own C-space route,
-   :func:`barn_nav.maps.paths.has_route`, is required too; it existed in all 31,594 maps of
-   100,000 test draws that passed the first check). The
+3. **Reject** maps without a 4-connected lattice route clear of obstacles by
+   ``ROUTE_INFLATION`` (2) cells (:func:`barn_nav.maps.paths.has_inflated_route`, BARN's flood
+   fill over the four cardinal neighbours of the inflated map) or without the robot's C-space
+   route (:func:`barn_nav.maps.paths.has_route`, which the simulator's route field needs; for
+   ``inflation >= 1`` the first implies it, so it matters for ``inflation=0`` only). The
    published worlds all pass this rule and only 27% pass a 3-cell one; the bare C-space rule
    alone admits gaps that fit the robot only head-on, which none of them has
    (``docs/maps.md``, "Acceptance rule").
@@ -110,12 +111,14 @@ def cellular_automaton(
 
 
 def acceptable(grids: np.ndarray, inflation: int = ROUTE_INFLATION) -> np.ndarray:
-    """The generator's acceptance test, ``[N, 30, 30] -> [N]`` bool: an inflated lattice route
-    (:func:`~barn_nav.maps.paths.has_inflated_route`) and the robot's C-space route
-    (:func:`~barn_nav.maps.paths.has_route`, which the reward's route distance needs), the
-    latter tested only on the maps that pass the former. With ``inflation=0`` this is
-    ``has_route`` alone: a C-space route always keeps a lattice route (each of its points lies
-    within 0.11 m of a cell centre, which a cylinder 0.29 m away cannot occupy)."""
+    """The generator's acceptance test, ``[N, 30, 30] -> [N]`` bool: BARN's clearance rule
+    (:func:`~barn_nav.maps.paths.has_inflated_route`, a 4-connected lattice route ``inflation``
+    cells clear) and the robot's C-space route (:func:`~barn_nav.maps.paths.has_route`, which
+    the simulator's route field needs), the latter tested only on the maps that pass the former.
+    Every accepted map thus has a route in the simulator's sense; for ``inflation >= 1`` the
+    first test implies the second, and ``inflation=0`` is ``has_route`` alone (a C-space route
+    always keeps a bare lattice route: each of its points lies within 0.11 m of a cell centre,
+    which a cylinder 0.29 m away cannot occupy)."""
     ok = has_inflated_route(grids, inflation)
     ok[ok] = has_route(grids[ok])
     return ok

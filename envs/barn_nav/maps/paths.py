@@ -1,13 +1,23 @@
-"""Collision-free routes from the start, through a task's obstacle field, to the goal.
+"""Routes from the start, through a task's obstacle field, to the goal.
 
-The robot is treated as a disk in configuration space (C-space): its centre must
-stay farther than ``CSPACE_RADIUS`` (inscribed half-width + cylinder radius,
-0.29 m) from every cylinder centre, field and corridor (``FIXED_CYLINDERS``)
-alike. The corridor's walls and the field's wall rows form one closed channel,
-so every route leaves the corridor upwards, crosses the field between the wall
-lines and exits above it, where nothing blocks the way to the goal.
+Two route tests with two jobs; every map the generator accepts passes both.
 
-Method (one raster for both functions, so they always agree):
+* **The robot's route** (:func:`has_route`, :func:`shortest_paths`; the reward's route field
+  :mod:`barn_nav.sim.route` uses the same raster and graph): can the robot's inscribed disk get
+  from the start to the goal? This is what the simulator can drive, and what the decoder G
+  (:class:`gcl.vae.TaskDecoder`) and the importers ask of a task.
+* **BARN's clearance** (:func:`has_inflated_route`): does the map keep a lattice route
+  ``ROUTE_INFLATION`` (2) cells clear of every obstacle, 4-connected, as BARN's generator asks
+  of its worlds? This is the generator's acceptance rule (:func:`barn_nav.maps.generator.acceptable`)
+  and is stricter: for ``inflation >= 1`` a map that passes it has the robot's route (below;
+  tested in ``tests/test_paths.py``).
+
+**The robot's C-space.** The robot is a disk in configuration space: its centre must stay
+farther than ``CSPACE_RADIUS`` (inscribed half-width + cylinder radius, 0.29 m) from every
+cylinder centre, field and corridor (``FIXED_CYLINDERS``) alike. The corridor's walls and the
+field's wall rows form one closed channel, so every route leaves the corridor upwards, crosses
+the field between the wall lines and exits above it, where nothing blocks the way to the goal.
+One raster serves both functions, so they always agree:
 
 * **Raster.** C-space is sampled on the half lattice, nodes every
   ``RASTER_STEP = CELL / 2 = 0.075 m`` at ``x = FIELD_X0 + 0.075 i``
@@ -16,13 +26,18 @@ Method (one raster for both functions, so they always agree):
   holds the midpoint of every pair of lattice cells, which is where a gap
   between two cylinders is widest; every passable lattice gap (centre distance
   > 0.58 m, e.g. 4 cells straight, 3 diagonal, or a 4 x 1 knight step) keeps a
-  free node there. Free nodes are joined to their 8 neighbours; an edge between
-  two free nodes enters an obstacle's C-space disk by at most 5 mm (sagitta of a
-  0.106 m chord in a 0.29 m circle).
-* :func:`has_route`: connected components (``scipy.ndimage.label``, 8-connected)
-  of the free raster between a corridor row below the field and the first row
-  above it that no field cylinder reaches; a map is routable when one component
-  touches both. Vectorized over the batch, about 10 us per map.
+  free node there.
+* **8-connected, and exact.** Free nodes are joined to their 8 neighbours, and every such edge
+  is itself a clear segment: cylinder centres sit on raster nodes, so a disk can come closer to
+  an edge's inside than to both its ends only at the midpoint of a diagonal edge, for a centre
+  at offset ``(k, 1 - k)``; for the 0.29 m radius those centres block an end as well (closest
+  clearance of an edge between free nodes: 0.30 m, tested). So a diagonal step between two
+  blocked nodes is a real passage for the disk, not a squeeze: the 3-diagonal-cell gap
+  (0.636 m between centres) has free nodes that touch only diagonally, and 4-connectivity
+  would wrongly close it.
+* :func:`has_route`: connected components of the free raster between a corridor row below
+  the field and the first row above it that no field cylinder reaches; a map is routable when
+  one component touches both. Vectorized over the batch, about 10 us per map.
 * :func:`shortest_paths`: Dijkstra on the same graph (one block-diagonal sparse
   graph for the whole batch), from the start node to a virtual goal node joined
   to every node of the exit row by its straight-line distance to ``GOAL_XY``;
@@ -31,6 +46,16 @@ Method (one raster for both functions, so they always agree):
   the densified result, which removes the raster's 8-direction bias. Lengths
   are within about 0.5% of the true Euclidean shortest path (measured in
   ``tests/test_paths.py`` against closed-form routes; see ``docs/maps.md``).
+
+**BARN's clearance** is a different question on a different graph: the occupancy lattice
+dilated by ``2 k + 1`` square cells, whose free cells BARN's generator joins to their four
+cardinal neighbours only (its flood fill, ``JackalMap._getRegion``; its A* never steps between
+two diagonal walls). On that lattice a diagonal step between two free cells whose shared
+neighbours are both inflated passes within 2.5 cells of an obstacle, not 3: the squeeze the
+rule exists to reject. A 4-connected route keeps ``k + 1`` cells (Chebyshev) along every step,
+which for ``k >= 1`` (0.30 m or more) is clear of every C-space disk; lattice cell centres and
+the midpoints of cardinal steps are raster nodes, and the legs down to the corridor and up
+past the field keep the same clearance, so such a route is a route of the raster.
 """
 
 from __future__ import annotations
@@ -200,8 +225,10 @@ def _has_route_labelled(grids: np.ndarray) -> np.ndarray:
 
 
 def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
-    """Whether each task has a collision-free route from start to goal, ``[N]`` bool.
+    """The robot's route: whether its inscribed disk gets from start to goal, ``[N]`` bool.
 
+    What the simulator can drive (the C-space raster of the module docstring, whose 8-connected
+    edges are all clear segments); BARN's stricter clearance rule is :func:`has_inflated_route`.
     Bit-parallel flood fill (8-connected) of the free raster, one uint64 per raster row, from the
     corridor row ``ENTRY_ROW`` to the exit row ``EXIT_ROW``, sweeping up and down until no
     reached set changes.
@@ -232,25 +259,26 @@ def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
     return out
 
 
-#: BARN's route inflation: lattice cells of clearance the generator asks of a route (Chebyshev)
+#: BARN's route clearance: lattice cells a generated map's route keeps from every obstacle
 ROUTE_INFLATION: int = 2
 
 
 def has_inflated_route(grids: np.ndarray, inflation: int = ROUTE_INFLATION) -> np.ndarray:
-    """Whether each task has a lattice route clear of obstacles by ``inflation`` cells, ``[N]`` bool.
+    """BARN's acceptance rule: a 4-connected lattice route ``inflation`` cells clear, ``[N]`` bool.
 
     The occupancy lattice is dilated by a ``(2 inflation + 1)``-cell square (cells beyond the
     wall rows count as filled, beyond the open edges as empty); a task passes when one
-    8-connected component of the free cells touches both the entry column ``c = 0`` and the
-    exit column ``c = 29``. Every route cell is then at least ``inflation + 1`` cells
-    (Chebyshev) from every cylinder centre: 0.45 m for the default 2, against the robot's
-    0.408 m circumscribed radius plus a cylinder's radius, so the robot passes in any heading.
+    **4-connected** component of the free cells (cardinal neighbours only, as BARN's flood fill)
+    touches both the entry column ``c = 0`` and the exit column ``c = 29``. Every point of the
+    route, between cells too, is then at least ``inflation + 1`` cells (Chebyshev) from every
+    cylinder centre: 0.45 m for the default 2, against the robot's 0.408 m circumscribed radius
+    plus a cylinder's radius, so the robot passes in any heading. An 8-connected component
+    would also join free cells that touch only at a corner between two inflated cells, where
+    the clearance drops to 2.5 cells (0.375 m).
 
-    This is the BARN generator's acceptance rule as the published worlds show it: all 300 of
-    them pass it, only 27% pass it with ``inflation=3``, and with it 25 maps per pair reproduce
-    their obstacle count (``docs/maps.md``). :func:`has_route` (the robot's own C-space, 0.29 m)
-    accepts narrower gaps that none of the published worlds has. ``inflation=0`` tests the
-    bare lattice.
+    All 300 published worlds pass this rule and only 27% pass it with ``inflation=3``
+    (``docs/maps.md``). For ``inflation >= 1`` it implies :func:`has_route` (module docstring);
+    ``inflation=0`` tests the bare lattice.
 
     Args:
         grids: ``[N, 30, 30]`` (or one ``[30, 30]``) occupancy.
@@ -267,9 +295,9 @@ def has_inflated_route(grids: np.ndarray, inflation: int = ROUTE_INFLATION) -> n
     if k:
         padded = ndimage.binary_dilation(padded, np.ones((1, 2 * k + 1, 2 * k + 1), dtype=bool))
     free = ~padded[:, k : k + GRID_SIZE, k : k + GRID_SIZE]
-    in_plane = np.zeros((3, 3, 3), dtype=bool)
-    in_plane[1] = True  # 8-connected within a map, never across maps
-    labels, count = ndimage.label(free, structure=in_plane)
+    cardinal = np.zeros((3, 3, 3), dtype=bool)
+    cardinal[1] = ndimage.generate_binary_structure(2, 1)  # 4-connected within a map, never across maps
+    labels, count = ndimage.label(free, structure=cardinal)
     touches_entry = np.zeros(count + 1, dtype=bool)
     touches_entry[labels[:, :, 0].ravel()] = True
     touches_entry[0] = False

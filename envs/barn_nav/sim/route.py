@@ -13,9 +13,12 @@ The field lives on the half lattice of :mod:`barn_nav.maps.paths` (nodes every
 ``[H, W]`` nodes, from 0.6 m outside the side walls and just below the corridor's back wall to
 past the goal). Every cylinder, of the field and of the corridor, sits on an even node, and a
 node is free when it is farther than ``CSPACE_RADIUS`` (0.29 m) from every cylinder centre:
-the same configuration-space rule, raster and 8-connectivity as the map generator's route check
-(:func:`barn_nav.maps.paths.has_route`), so every routable task has a finite route from the
-start. On this raster the rule is a fixed stencil of blocked offsets (``BLOCK_OFFSETS``).
+the same configuration-space rule, raster and 8-connectivity as the robot's route check
+(:func:`barn_nav.maps.paths.has_route`, whose 8-neighbour edges between free nodes are all
+clear segments), so the start has a finite route distance exactly when ``has_route`` holds
+(tested). The generator accepts only maps that also pass BARN's stricter clearance rule
+(:func:`barn_nav.maps.paths.has_inflated_route`), so every generated task has one. On this
+raster the rule is a fixed stencil of blocked offsets (``BLOCK_OFFSETS``).
 
 Distances are shortest paths over the 8-neighbour raster (steps of ``RES`` and
 ``RES * sqrt(2)``) from the nodes within ``GOAL_RADIUS`` of the goal, seeded with their
