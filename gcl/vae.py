@@ -10,7 +10,10 @@ The VAE is built from TensorDict modules so its parts compose with TorchRL::
 ``G: Z -> A^T``: it thresholds the decoder's occupancy (at the checkpoint's
 ``threshold``, calibrated after training, see :func:`calibrate_threshold`), forces the wall rows
 ``r = 0`` and ``r = 29``, and checks that the robot has a route from start to
-goal (:func:`barn_nav.maps.paths.has_route`). A decode with no route is
+goal (:func:`barn_nav.maps.paths.has_route`: the simulator's sense of a route, which its
+route-distance reward needs; not BARN's stricter clearance rule
+:func:`~barn_nav.maps.paths.has_inflated_route`, which the real training tasks pass and
+which, enforced on decodes, would thin the prior's obstacles, see ``docs/gcl.md``). A decode with no route is
 *repaired*: the latent is resampled around ``z`` (``z + repair_sigma * N(0, I)``,
 up to ``repair_tries`` times, keeping the first decode with a route), and if
 none has one the nearest (in latent space) of the VAE's own training tasks is
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
 import torch
@@ -218,8 +222,10 @@ class DecodeConfig:
 class TaskDecoder:
     """The paper's G: any latent ``z [B, D]`` -> a valid task ``[B, 30, 30]`` bool.
 
-    Valid means: wall rows filled, a start-to-goal route (``has_route``) and at most
-    ``cfg.max_interior_cells`` occupied interior cells (what the simulator holds).
+    Valid means what the simulator needs: wall rows filled, a start-to-goal route for the robot
+    (``has_route``, its C-space; the generator's acceptance adds BARN's 2-cell clearance, which
+    G does not ask) and at most ``cfg.max_interior_cells`` occupied interior cells (what the
+    simulator holds).
     :meth:`__call__` returns the grids and a TensorDict of per-row repair flags
     (``resampled``, ``fallback`` bool ``[B]``); the counters ``num_decoded``,
     ``num_resampled``, ``num_fallback`` accumulate over calls.
@@ -227,8 +233,9 @@ class TaskDecoder:
     Args:
         vae: the trained task VAE.
         fallback_grids: ``[N, 30, 30]`` bool tasks with a route (the VAE's training
-            tasks); the nearest one to ``z`` (by posterior mean) is played when
-            resampling fails.
+            tasks, for GCL's VAE the trainer's training maps without the validation ones,
+            :func:`real_training_tasks`); the nearest one to ``z`` (by posterior mean) is
+            played when resampling fails.
         cfg: repair settings.
         generator: torch RNG for the resampling noise (seeded by the caller).
     """
@@ -296,6 +303,37 @@ def load_task_decoder(path: str | Path, device=None, cfg: DecodeConfig = DecodeC
 
 
 # ---------------------------------------------------------------- training
+def real_training_tasks(taskset, env_config: str | Path | Mapping[str, Any]):
+    """The real tasks GCL's VAE trains on: exactly the maps a training run trains on.
+
+    That is the task set's train split minus the validation maps, as the trainer splits it
+    (:func:`gcl.evaluate.task_splits` with the env config's ``val_fraction`` and ``val_seed``).
+    The VAE never sees a validation or test map, so neither can its decoder's fallback pool
+    (the training tasks stored in the checkpoint, see :class:`TaskDecoder`).
+
+    Args:
+        taskset: a :class:`barn_nav.maps.TaskSet` with a train split.
+        env_config: the env config (a mapping, or the path of its yaml file, e.g.
+            ``configs/env/barn.yaml``) whose ``val_fraction`` / ``val_seed`` the trainer uses.
+
+    Returns:
+        The training :class:`~barn_nav.maps.TaskSet` (its ``grids`` are ``[N, 30, 30]`` bool).
+    """
+    from gcl.evaluate import task_splits
+
+    if not isinstance(env_config, Mapping):
+        from omegaconf import OmegaConf
+
+        path = Path(env_config)
+        if not path.is_file():
+            raise UserError(f"{path}: no such env config (the VAE's validation holdout is read from it)")
+        env_config = OmegaConf.load(path)
+    try:
+        return task_splits(taskset, float(env_config["val_fraction"]), int(env_config["val_seed"]))["train"]
+    except KeyError as exc:
+        raise UserError(f"env config has no {exc} (the VAE's validation holdout)") from None
+
+
 def symmetry_augment(grids: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
     """Randomly mirror ``r -> 29 - r`` and flip ``c -> 29 - c`` (each with prob 1/2, per grid).
 
@@ -397,12 +435,19 @@ def obstacle_iou(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
+def reconstruction_iou(vae: TaskVAE, grids: np.ndarray) -> float:
+    """Mean obstacle IoU (:func:`obstacle_iou`) of ``decode_raw(encode(x))`` over ``grids [N, 30, 30]``."""
+    target = torch.from_numpy(np.asarray(grids, dtype=bool))
+    return float(obstacle_iou(vae.decode_raw(vae.encode(target)).cpu(), target).mean())
+
+
+@torch.no_grad()
 def evaluate_vae(decoder: TaskDecoder, test_grids: np.ndarray, reference_grids: np.ndarray,
                  num_prior: int = 512, seed: int = 0) -> dict[str, float]:
     """Quality of a task VAE and its decoder G.
 
-    * ``recon_iou``: mean obstacle-cell IoU (off the wall rows) of ``G``-free
-      reconstructions ``decode_raw(encode(x))`` of ``test_grids`` (held-out tasks).
+    * ``recon_iou``: :func:`reconstruction_iou` of ``test_grids`` (held-out tasks; ``G``-free
+      reconstructions).
     * ``prior_*`` vs ``reference_*``: mean interior obstacle density and mean
       shortest path length (m) of ``G(z)``, ``z ~ N(0, I)`` (``num_prior`` draws),
       against ``reference_grids`` (the real tasks), and the repaired fractions.
@@ -410,8 +455,6 @@ def evaluate_vae(decoder: TaskDecoder, test_grids: np.ndarray, reference_grids: 
     from barn_nav.maps.paths import shortest_paths
 
     vae = decoder.vae
-    test = torch.from_numpy(np.asarray(test_grids, dtype=bool))
-    recon = vae.decode_raw(vae.encode(test)).cpu()
     gen = torch.Generator().manual_seed(seed)
     before = (decoder.num_resampled, decoder.num_fallback)
     prior, _ = decoder(torch.randn(num_prior, vae.latent_dim, generator=gen))
@@ -420,7 +463,7 @@ def evaluate_vae(decoder: TaskDecoder, test_grids: np.ndarray, reference_grids: 
     prior_len = shortest_paths(prior.numpy())[0]
     ref_len = shortest_paths(reference)[0]
     return {
-        "recon_iou": float(obstacle_iou(recon, test).mean()),
+        "recon_iou": reconstruction_iou(vae, test_grids),
         "prior_density": float(prior[:, interior].float().mean()),
         "reference_density": float(reference[:, interior].mean()),
         "prior_path_length": float(prior_len[np.isfinite(prior_len)].mean()),

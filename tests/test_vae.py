@@ -82,6 +82,41 @@ def test_shipped_checkpoints_decode_valid_tasks(which):
     assert float(info["fallback"].float().mean()) < 0.1
 
 
+def _grid_keys(grids: np.ndarray) -> set[bytes]:
+    return {row.tobytes() for row in np.packbits(np.asarray(grids, bool).reshape(len(grids), -1), axis=1)}
+
+
+@pytest.mark.parametrize("which", sorted(ASSETS))
+def test_shipped_checkpoints_never_saw_a_validation_or_test_map(which, default_set):
+    """The decoder's fallback pool is the checkpoint's training tasks: for GCL's VAE exactly the
+    maps the trainer trains on (train split minus the validation maps of configs/env/barn.yaml),
+    for CLUTR's generated ones; neither holds a validation or a test map."""
+    from omegaconf import OmegaConf
+
+    from gcl.evaluate import task_splits
+
+    env = OmegaConf.load(ROOT / "configs" / "env" / "barn.yaml")
+    splits = task_splits(default_set, float(env.val_fraction), int(env.val_seed))
+    assert len(splits["val"]) > 0 and len(splits["test"]) > 0
+    _, stored, _ = TaskVAE.load(ASSETS[which])
+    stored = _grid_keys(stored)
+    assert not stored & _grid_keys(splits["val"].grids)
+    assert not stored & _grid_keys(splits["test"].grids)
+    if which == "real":
+        assert stored == _grid_keys(splits["train"].grids)
+
+
+def test_real_training_tasks_follow_the_env_holdout(default_set, tmp_path):
+    from gcl.vae import real_training_tasks
+
+    tasks = real_training_tasks(default_set, {"val_fraction": 0.2, "val_seed": 3})
+    assert len(tasks) == 210 - 42 and set(tasks.names) <= set(default_set.subset("train").names)
+    with pytest.raises(UserError, match="no such env config"):
+        real_training_tasks(default_set, tmp_path / "none.yaml")
+    with pytest.raises(UserError, match="val_seed"):
+        real_training_tasks(default_set, {"val_fraction": 0.1})
+
+
 def test_real_checkpoint_quality(default_set):
     """Held-out reconstruction and prior statistics of the shipped GCL VAE (see docs/gcl.md)."""
     decoder = load_task_decoder(ASSETS["real"])

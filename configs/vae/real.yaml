@@ -1,8 +1,10 @@
-# Task VAE on the real training split (GCL's decoder G): `gcl vae train` (this file is the default)
+# Task VAE on the real maps a training run trains on (GCL's decoder G): `gcl vae train` (this file is the default)
 # or `gcl vae train --config real train.epochs=300 out=/tmp/vae.pt`.
 data:
-  source: real          # real: the training split of the task set below; generated: barn_nav's generator
+  source: real          # real: the maps a training run trains on (below); generated: barn_nav's generator
   taskset: null         # a .npz task file (gcl maps ...); null: barn_nav's default task set
+  holdout_env: barn     # train on the train split minus the validation maps of configs/env/<this>.yaml
+                        # (its val_fraction / val_seed, as the trainer holds them out)
 model:
   latent_dim: 32        # paper Table I
   channels: [32, 64, 64]

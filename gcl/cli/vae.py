@@ -26,6 +26,8 @@ import torch
 from gcl.errors import UserError
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "vae"
+#: env configs (``configs/env``): a real VAE holds out the validation maps of ``data.holdout_env``
+ENV_CONFIG_DIR = CONFIG_DIR.parent / "env"
 
 
 def load_config(name: str, overrides: list[str]):
@@ -59,7 +61,9 @@ def _taskset(path):
 def training_grids(data) -> np.ndarray:
     """The VAE's training tasks ``[N, 30, 30]`` for a config's ``data`` node."""
     if data.source == "real":
-        grids = _taskset(data.taskset).subset("train").grids
+        from gcl.vae import real_training_tasks
+
+        grids = real_training_tasks(_taskset(data.taskset), ENV_CONFIG_DIR / f"{data.holdout_env}.yaml").grids
     elif data.source == "generated":
         from barn_nav.maps.generator import generate_grids
         from barn_nav.maps.paths import ROUTE_INFLATION
