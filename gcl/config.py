@@ -66,10 +66,11 @@ from gcl.errors import UserError
 from gcl.logging import LoggerConfig
 from gcl.models import ModelConfig
 from gcl.ppo import PPOConfig
+from gcl.resources import config_path
 from gcl.vae import VAEConfig, VAETrainConfig
 
-#: the repository's ``configs/`` directory (Hydra's config path of both apps)
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+#: the shipped ``configs/`` folder on disk (:func:`gcl.resources.config_path`): Hydra's config path of both apps
+CONFIG_DIR = config_path()
 
 #: the modes ``torch.compile`` takes
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
@@ -233,9 +234,14 @@ class VAEDataConfig:
     """The task VAE's training tasks (:func:`gcl.cli.vae.training_grids`).
 
     Attributes:
-        source: ``real``: the training split of ``taskset``; ``generated``: tasks from barn_nav's
-            generator over the grid ``fill_probs`` x ``smooth_iters`` (CLUTR's "simulated" tasks).
+        source: ``real``: the maps a training run trains on (:func:`gcl.vae.real_training_tasks`: the
+            train split of ``taskset`` minus the validation maps); ``generated``: tasks from
+            barn_nav's generator over the grid ``fill_probs`` x ``smooth_iters`` (CLUTR's
+            "simulated" tasks).
         taskset: a ``.npz`` task file (``gcl maps ...``); ``None``: barn_nav's default task set.
+        val_fraction, val_seed: the validation maps a training run holds out of the train split
+            (``env.val_fraction``, ``env.val_seed`` of :class:`EnvConfig`, whose defaults these are),
+            which a real VAE never trains on.
         seed: the generator's seed (the default task set is generated from other seeds).
         fill_probs: the generator's obstacle fill probabilities.
         smooth_iters: the generator's cellular-automaton smoothing iterations.
@@ -246,6 +252,8 @@ class VAEDataConfig:
 
     source: str = setting("real", choices=("real", "generated"))
     taskset: str | None = None
+    val_fraction: float = setting(EnvConfig.val_fraction, ge=0, lt=1)
+    val_seed: int = setting(EnvConfig.val_seed, ge=0)
     seed: int = setting(1000, ge=0)
     fill_probs: tuple[float, ...] = setting((0.05, 0.10, 0.15, 0.20, 0.25, 0.30), ge=0, le=1)
     smooth_iters: tuple[int, ...] = setting((1, 2, 3, 4, 5), ge=0)

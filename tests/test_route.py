@@ -13,7 +13,7 @@ from barn_nav.maps import TaskError
 from barn_nav.maps.dataset import default_taskset
 from barn_nav.maps.paths import cspace_free, has_route
 from barn_nav.sim import make_backend, route
-from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.config import RewardConfig
 
 
 def gated_wall() -> np.ndarray:
@@ -40,6 +40,23 @@ def test_route_from_start_matches_the_planner_on_real_maps():
     ratio = route.route_distance(field, start, np) / tasks.path_length[pick]
     # 8-neighbour distances over-estimate the any-angle shortest path by at most ~8%
     assert np.all(ratio > 0.99) and np.all(ratio < 1.08), ratio
+
+
+def test_start_is_reachable_exactly_when_has_route_says_so():
+    """The route field and the robot's route check are one notion of "has a route": on dense
+    automaton maps (some blocked) the start's route distance is finite exactly where
+    ``has_route`` holds, and every map the generator accepts has one."""
+    from barn_nav.maps.generator import acceptable, cellular_automaton
+
+    rng = np.random.default_rng(5)
+    grids = np.concatenate([cellular_automaton(rng, 12, p, 2) for p in (0.20, 0.30)])
+    routable, accepted = has_route(grids), acceptable(grids)
+    assert 0 < accepted.sum() < routable.sum() < len(grids)
+    field = route.route_field(grids, np)
+    start = np.tile(np.array([G.START_XY]), (len(grids), 1))
+    reached = route.route_distance(field, start, np) < route.UNREACHABLE
+    np.testing.assert_array_equal(reached, routable)
+    assert reached[accepted].all()
 
 
 def test_open_field_route_is_the_straight_line():
@@ -83,11 +100,10 @@ def test_unreachable_cells_get_the_cap():
 
 @pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_reward_pays_the_route_distance_covered(backend):
-    sim = SimConfig(lidar_chunk=0)
     grids = torch.from_numpy(np.stack([gated_wall(), gated_wall()]))
     rewards = {}
     for kind in ("route", "euclidean"):
-        b = make_backend(backend, 2, sim=sim, reward=RewardConfig(progress_distance=kind), device="cpu")
+        b = make_backend(backend, 2, reward=RewardConfig(progress_distance=kind), device="cpu")
         b.reset(torch.ones(2, dtype=torch.bool), grids)
         # env 0 turns left (toward the opening, +x is the robot's right at yaw pi/2), env 1 right
         action = torch.tensor([[1.0, 3.0], [1.0, -3.0]])
@@ -110,9 +126,9 @@ def test_mjx_route_cache_gives_the_computed_fields():
     from barn_nav.sim.mjx_backend import MjxBackend
 
     pool = torch.from_numpy(default_taskset().grids[:3])
-    cached = MjxBackend(4, sim=SimConfig(lidar_chunk=0), device="cpu")
+    cached = MjxBackend(4, device="cpu")
     assert cached.route_cache is not None
-    reference = MjxBackend(4, sim=SimConfig(lidar_chunk=0), device="cpu")
+    reference = MjxBackend(4, device="cpu")
     reference.route_cache = None  # always computes
     everyone = torch.ones(4, dtype=torch.bool)
     first = pool[[0, 1, 2, 0]]
@@ -170,8 +186,8 @@ def test_mjx_reset_picks_rows_on_the_device_in_both_bucket_sizes():
 
     n = 80
     pool = torch.from_numpy(default_taskset().grids[:5])
-    cached = MjxBackend(n, sim=SimConfig(lidar_chunk=0), device="cpu")
-    reference = MjxBackend(n, sim=SimConfig(lidar_chunk=0), device="cpu")
+    cached = MjxBackend(n, device="cpu")
+    reference = MjxBackend(n, device="cpu")
     reference.route_cache = None
     assert cached.bucket == 64
     action = torch.tensor([[1.0, 0.3]]).repeat(n, 1)

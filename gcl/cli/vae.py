@@ -46,7 +46,10 @@ def _taskset(path):
 def training_grids(data) -> np.ndarray:
     """The VAE's training tasks ``[N, 30, 30]`` for a config's ``data`` (:class:`gcl.config.VAEDataConfig`)."""
     if data.source == "real":
-        grids = _taskset(data.taskset).subset("train").grids
+        from gcl.vae import real_training_tasks
+
+        holdout = {"val_fraction": data.val_fraction, "val_seed": data.val_seed}
+        grids = real_training_tasks(_taskset(data.taskset), holdout).grids
     elif data.source == "generated":
         from barn_nav.maps.generator import generate_grids
 

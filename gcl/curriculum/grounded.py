@@ -19,7 +19,8 @@
     the path-length-sorted training tasks.
 ``vae``
     the task decoder (:class:`VAEDecoderConfig`): ``checkpoint`` (path; relative paths are
-    tried from the working directory, then from the project root), ``repair_tries``,
+    tried from the working directory, then the shipped files: :func:`gcl.resources.resolve_path`),
+    ``repair_tries``,
     ``repair_sigma``.
 ``teacher``
     :class:`gcl.teacher.TeacherConfig` (``history``, ``state``, ``task_in_state``,
@@ -32,7 +33,6 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -45,11 +45,11 @@ from gcl.curriculum.samplers import (EpsilonMixtureSampler, OrderedTaskSampler, 
 from gcl.curriculum.transform import CurriculumTransform
 from gcl.errors import UserError
 from gcl.regret import REGRET_KINDS
+from gcl.resources import resolve_path
 from gcl.teacher import Teacher, TeacherConfig
 from gcl.vae import DecodeConfig, TaskDecoder, TaskVAE
 
 SAMPLERS = ("uniform", "ordered", "teacher")
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,14 +110,6 @@ class MethodConfig:
         check_fields(self)
         if self.sampler == "teacher" and not self.antagonist:
             raise SettingError("antagonist", self.antagonist, "the teacher's reward is regret, which needs antagonist: true")
-
-
-def resolve_path(path: str | Path) -> Path:
-    """An absolute path, a path relative to the working directory, or else one relative to the project root."""
-    path = Path(path).expanduser()
-    if path.is_absolute() or path.exists():
-        return path
-    return PROJECT_ROOT / path
 
 
 def interior_density(grids: torch.Tensor) -> torch.Tensor:
