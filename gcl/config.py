@@ -15,7 +15,7 @@ values (``setting(default, gt=0)``, :func:`barn_nav.sim.config.setting`)::
       compile   CompileConfig
       trainer   TrainerConfig
       logger    LoggerConfig      gcl.logging
-    VAERunConfig                  gcl vae train (configs/vae/real.yaml)
+    VAERunConfig                  gcl vae train (configs/vae.yaml, recipes configs/vae/*.yaml)
       data VAEDataConfig, model VAEConfig and train VAETrainConfig (gcl.vae), eval VAEEvalConfig,
       calibrate_threshold, out, torch_threads
 
@@ -68,9 +68,6 @@ from gcl.models import ModelConfig
 from gcl.ppo import PPOConfig
 from gcl.resources import config_path
 from gcl.vae import VAEConfig, VAETrainConfig
-
-#: the shipped ``configs/`` folder on disk (:func:`gcl.resources.config_path`): Hydra's config path of both apps
-CONFIG_DIR = config_path()
 
 #: the modes ``torch.compile`` takes
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
@@ -278,7 +275,8 @@ class VAEEvalConfig:
 
 @dataclasses.dataclass(frozen=True)
 class VAERunConfig:
-    """``gcl vae train``'s config (``configs/vae/real.yaml``, or ``--config generated``).
+    """``gcl vae train``'s config (``configs/vae.yaml``; its defaults are the recipe ``configs/vae/real.yaml``,
+    ``--config generated`` chooses the other).
 
     Attributes:
         data: the training tasks.
@@ -420,8 +418,9 @@ def to_dict(settings: Any) -> dict[str, Any]:
 
 
 def compose(overrides: list[str] | tuple[str, ...] = (), config_name: str = "config",
-            config_dir: str | os.PathLike = CONFIG_DIR) -> DictConfig:
-    """Compose ``<config_dir>/<config_name>.yaml`` (default: ``gcl train``'s root) with ``overrides``
+            config_dir: str | os.PathLike | None = None) -> DictConfig:
+    """Compose ``<config_dir>/<config_name>.yaml`` (default: ``gcl train``'s root in the shipped
+    configs, :func:`gcl.resources.config_path`) with ``overrides``
     through Hydra's compose API, for code and tests (the apps compose through ``@hydra.main``).
     Errors raise :class:`~gcl.errors.UserError`; the result is typed, not yet :func:`build`-checked."""
     from hydra import compose as hydra_compose
@@ -432,7 +431,7 @@ def compose(overrides: list[str] | tuple[str, ...] = (), config_name: str = "con
     register()
     GlobalHydra.instance().clear()
     try:
-        with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base="1.3"):
+        with initialize_config_dir(config_dir=str(Path(config_dir or config_path()).resolve()), version_base="1.3"):
             return hydra_compose(config_name=config_name, overrides=list(overrides))
     except (HydraException, OmegaConfBaseException) as exc:
         raise UserError(error_line(exc)) from None

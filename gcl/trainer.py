@@ -40,7 +40,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
-from gcl.config import CompileConfig, load, to_dict, to_yaml, validate
+from gcl.config import load, to_dict, to_yaml, validate
 from gcl.errors import UserError
 from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task_splits
 from gcl.logging import RunLogger

@@ -1,7 +1,7 @@
 """``gcl train [-m] [--cfg job|hydra|all] [--info] [key=value ...]``: the Hydra training app.
 
-:func:`app` is a plain ``@hydra.main`` app over the repository's ``configs/`` (found from this
-package's location), whose root is the typed tree of :mod:`gcl.config`. Hydra's command line
+:func:`app` is a plain ``@hydra.main`` app over the shipped configs (``pkg://gcl.configs``,
+:mod:`gcl.resources`), whose root is the typed tree of :mod:`gcl.config`. Hydra's command line
 works as in every Hydra app: ``--cfg job`` prints the composed config, ``--info`` Hydra's
 information, ``-m`` / ``--multirun`` sweeps (``gcl train -m seed=0,1,2``; Hydra's basic
 launcher, or ``hydra/launcher=slurm`` with hydra-submitit-launcher installed), ``--help`` the
@@ -28,8 +28,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from gcl.config import CONFIG_DIR, auto_preset, compose, run_app
+from gcl.config import auto_preset, compose, run_app
 from gcl.errors import UserError, guarded
+from gcl.resources import HYDRA_CONFIG_PATH
 
 #: ``gcl.cli.eval`` and ``gcl.bench`` compose a config through this name (new code: :func:`gcl.config.compose`)
 compose_config = compose
@@ -78,7 +79,7 @@ def train_job(cfg: DictConfig) -> int:
     return run_training(cfg)
 
 
-@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="config")
+@hydra.main(version_base="1.3", config_path=HYDRA_CONFIG_PATH, config_name="config")
 def app(cfg: DictConfig) -> None:
     """One training job (a run, or one job of a sweep). A nonzero status exits the process (and a
     sweep): bad input after its one line ``gcl: error: ...`` with 2, a signal with ``128 + signal``.

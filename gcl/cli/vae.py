@@ -2,17 +2,17 @@
 
 ::
 
-    gcl vae train [--config real|generated|PATH.yaml] [key=value ...] [Hydra's flags]
+    gcl vae train [--config real|generated] [key=value ...] [Hydra's flags]
     gcl vae eval CHECKPOINT [--taskset FILE.npz] [--png OUT.png] [--num-prior N]
 
-``train`` is a Hydra app (:func:`train_app`) over ``configs/vae/`` whose root is
-:class:`gcl.config.VAERunConfig`: ``--config NAME`` picks ``configs/vae/<NAME>.yaml`` (default
-``real``; it is Hydra's ``--config-name``, and for a ``PATH.yaml`` its ``--config-dir`` and
-``--config-name``), overrides are Hydra's (``train.epochs=100 out=/tmp/vae.pt``), and ``--cfg job``
-prints the config. It fits the VAE on CPU, writes the checkpoint to ``out`` and prints its quality
-(:func:`gcl.vae.evaluate_vae`). A bad override prints one line ``gcl: error: ...`` (status 2), as
-in ``gcl train``. ``eval`` prints the quality of a checkpoint on a task set's splits (test:
-reconstruction, train: the reference distribution) and can draw prior samples and latent
+``train`` is a Hydra app (:func:`train_app`, primary config ``configs/vae.yaml``) whose root is
+:class:`gcl.config.VAERunConfig`: ``--config NAME`` picks the recipe ``configs/vae/<NAME>.yaml``
+(default ``real``; Hydra's ``vae@_global_=NAME``; a recipe of one's own goes in ``DIR/vae/NAME.yaml``
+with Hydra's ``--config-dir DIR``), overrides are Hydra's (``train.epochs=100 out=/tmp/vae.pt``), and
+``--cfg job`` prints the config. It fits the VAE on CPU, writes the checkpoint to ``out`` and prints
+its quality (:func:`gcl.vae.evaluate_vae`). A bad override prints one line ``gcl: error: ...``
+(status 2), as in ``gcl train``. ``eval`` prints the quality of a checkpoint on a task set's splits
+(test: reconstruction, train: the reference distribution) and can draw prior samples and latent
 interpolations to a PNG.
 """
 
@@ -29,8 +29,9 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from gcl.config import CONFIG_DIR, VAERunConfig, build, run_app, to_dict
+from gcl.config import VAERunConfig, build, run_app, to_dict
 from gcl.errors import UserError, guarded
+from gcl.resources import HYDRA_CONFIG_PATH
 
 
 def _taskset(path):
@@ -92,7 +93,7 @@ def train(cfg: VAERunConfig) -> int:
     return 0
 
 
-@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR / "vae"), config_name="real")
+@hydra.main(version_base="1.3", config_path=HYDRA_CONFIG_PATH, config_name="vae")
 def train_app(cfg: DictConfig) -> None:
     """``gcl vae train``'s job: :func:`train` on the checked config; bad input exits 2 after one line."""
     status = guarded(lambda: train(build(VAERunConfig, cfg)))
@@ -101,17 +102,14 @@ def train_app(cfg: DictConfig) -> None:
 
 
 def hydra_argv(argv: list[str]) -> list[str]:
-    """``gcl vae train``'s arguments as Hydra's: ``--config NAME`` is ``--config-name NAME``, and
-    ``--config PATH.yaml`` is ``--config-dir <its folder> --config-name <its stem>``."""
+    """``gcl vae train``'s arguments as Hydra's: ``--config NAME`` chooses the recipe
+    ``configs/vae/NAME.yaml`` (Hydra's override ``vae@_global_=NAME``)."""
     argv = list(argv)
     if "--config" in argv:
         at = argv.index("--config")
-        if at + 1 == len(argv):
-            raise UserError("gcl vae train: --config takes a config name or a .yaml path")
-        name = argv[at + 1]
-        path = Path(name)
-        argv[at : at + 2] = (["--config-dir", str(path.resolve().parent), "--config-name", path.stem]
-                             if name.endswith((".yaml", ".yml")) else ["--config-name", name])
+        if at + 1 == len(argv) or argv[at + 1].startswith("-"):
+            raise UserError("gcl vae train: --config takes a recipe name (configs/vae/NAME.yaml: real, generated)")
+        argv[at : at + 2] = [f"vae@_global_={argv[at + 1]}"]
     return argv
 
 
