@@ -75,8 +75,12 @@ class TeacherConfig:
         check_fields(self)
 
 
-class Teacher(nn.Module):
+class Teacher:
     """The teacher's policy, value, per-slot state and transition buffer.
+
+    Not an ``nn.Module``: its networks, optimiser and PPO loss belong to ``self.agent``
+    (:class:`~gcl.ppo.PPOAgent`, built on ``device``), and :meth:`state_dict` carries all of its
+    state (weights, Adam moments, the slots' histories, the noise generator).
 
     Args:
         latent_dim: D, the VAE latent size (the action size).
@@ -88,7 +92,6 @@ class Teacher(nn.Module):
 
     def __init__(self, latent_dim: int, num_slots: int, cfg: TeacherConfig = TeacherConfig(),
                  device=None, seed: int = 0):
-        super().__init__()
         self.cfg, self.latent_dim, self.num_slots = cfg, latent_dim, num_slots
         self.device = torch.device(device or "cpu")
         self.pair_dim = latent_dim + 1
@@ -111,7 +114,8 @@ class Teacher(nn.Module):
         critic = ValueOperator(critic_mlp, in_keys=["observation"])
         self.agent = PPOAgent(actor.to(self.device), critic.to(self.device), cfg.ppo, seed=seed, name="teacher")
         self.noise = torch.Generator(device="cpu").manual_seed(seed + 1)
-        self.register_buffer("history", torch.zeros(num_slots, cfg.history, self.pair_dim, device=self.device))
+        #: per-slot (latent, return) pairs, newest first: ``[M, H, D + 1]``
+        self.history = torch.zeros(num_slots, cfg.history, self.pair_dim, device=self.device)
         self._transitions: list[TensorDict] = []
 
     # ------------------------------------------------------------------ state
@@ -184,7 +188,7 @@ class Teacher(nn.Module):
         return out
 
     # ------------------------------------------------------------- checkpoint
-    def state_dict(self, *args, **kwargs) -> dict:
+    def state_dict(self) -> dict:
         return {"agent": self.agent.state_dict(), "history": self.history.clone(),
                 "noise_rng": self.noise.get_state()}
 
