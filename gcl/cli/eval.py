@@ -71,9 +71,9 @@ def run_config(target: str | None, with_student: bool):
     if target is None:
         if with_student:
             raise UserError("give a run directory or checkpoint (only --policy random runs without one)")
-        from gcl.cli.train import compose_config, resolve_auto_preset
+        from gcl.config import compose
 
-        return compose_config(resolve_auto_preset([])), None, None
+        return compose(), None, None
     ckpt_path, run = resolve_checkpoint(target)
     state = load_checkpoint(ckpt_path) if with_student else None
     if run is not None:
