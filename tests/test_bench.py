@@ -71,26 +71,20 @@ def test_bench_reference_compiles_its_step_once_and_defaults_to_the_env_substeps
     assert result.substeps == SimConfig().substeps and result.steps_per_s > 0
 
 
-def test_bench_parts_times_each_piece_of_an_mjx_step_and_every_lidar_variant(capsys, taskset_path):
+def test_bench_parts_times_each_piece_of_an_mjx_step(capsys, taskset_path):
     assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--tasks", str(taskset_path),
-                 "--num-envs", "4", "--reps", "1", "--lidar-variants", "--json"]) == 0
+                 "--num-envs", "4", "--reps", "1", "--json"]) == 0
     parts = {p["part"]: p for p in json.loads(capsys.readouterr().out)}
-    variants = [name for name in parts if name.startswith("  lidar scan, chunk")]
     assert {"stack.step_and_maybe_reset (gcl train's env stack)", "env.step_and_maybe_reset", "env.step (no reset)",
             "backend.step_and_reset", "backend.step", "jitted JAX step", "jitted JAX step + restarts on pool tasks",
-            "  lidar scan (1 per step; brute, xla)", "  footprint collision (1 of 3 per step; near lattice cells)",
+            "  lidar scan (1 per step; every cylinder, XLA)", "  footprint collision (1 of 3 per step; near lattice cells)",
             "  footprint collision against every cylinder", "  lattice occupancy (1 per step)",
             "  route distance lookup (1 of 2 per step)", "backend.reset of 1 envs",
             "env.reset of 1 envs (TorchRL partial reset)", "reset_rows, 4 rows, cached fields", "reset_rows, 4 rows, computed fields",
-            "route cache lookup, 4 rows", "  lidar scan, lattice, xla"} == set(parts) - set(variants)
+            "route cache lookup, 4 rows"} == set(parts)
     assert all(p["ms"] > 0 and p["steps_per_s"] > 0 for p in parts.values())
     # the route field is the expensive part of a reset: cached fields skip it
     assert parts["reset_rows, 4 rows, cached fields"]["ms"] < parts["reset_rows, 4 rows, computed fields"]["ms"]
-    assert len(variants) == 20  # every layout of the brute-force XLA caster (Pallas kernels: on a GPU only)
-    assert "  lidar scan, chunk 32, [K, N, B], to fullest" in variants and "  lidar scan, chunk 0, [N, B, K]" in variants
-    assert "  lidar scan, chunk 64, [N, B, K], all slots" in variants
-    assert "  lidar scan, chunk 32, [K, N, B], to fullest, near root" in variants
-    assert not any("pallas" in name for name in parts)
 
 
 def test_bench_maps_reports_generation_rate(capsys):
@@ -124,9 +118,10 @@ def test_bench_train_rejects_a_bad_override(capsys):
 
 def test_bench_sim_settings_reach_the_env_and_bad_ones_are_refused(capsys):
     assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--no-reference",
-                 "--sim", "lidar_chunk=0", "--sim", "max_range=5", "--json"]) == 0
+                 "--sim", "fov_deg=180", "--sim", "max_range=5", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)[0]["steps_per_s"] > 0
-    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--sim", "lidar_chunks=0"]) == 2
-    assert "unknown key 'lidar_chunks'" in capsys.readouterr().err
-    assert main(["bench", "parts", "--backend", "mujoco", "--num-envs", "2", "--sim", "lidar_chunk"]) == 2
+    # a speed setting is no SimConfig field: which lidar runs is chosen per platform in code
+    assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--sim", "lidar_chunk=0"]) == 2
+    assert "unknown key 'lidar_chunk'" in capsys.readouterr().err
+    assert main(["bench", "parts", "--backend", "mujoco", "--num-envs", "2", "--sim", "max_range"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err

@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
 from barn_nav.env import BarnNavEnv
+from barn_nav.sim.config import SimConfig
 from barn_nav.sim.mujoco_backend import MujocoBackend
 from gcl.cli.train import compose_config
 from gcl.trainer import CurriculumEnv, Trainer
@@ -107,18 +108,17 @@ def test_the_stack_is_the_curriculum_transform_on_torchrl_s_path(real_tasks_smal
     """``CurriculumEnv`` (restarts inside the env's step, rows given before it) and ``TransformedEnv`` with the
     same transform (TorchRL's step, then a reset that the transform fills) give the same episodes, tasks and
     scores, across an iteration boundary where slots get new tasks (GCL: teacher, grounding, two agents)."""
+    from gcl.config import compose, validate
     from gcl.curriculum import build_curriculum
-    from gcl.curriculum.grounded import PROJECT_ROOT
 
-    cfg = {"name": "gcl", "sampler": "teacher", "antagonist": True, "epsilon": 0.5,
-           "vae": {"checkpoint": str(PROJECT_ROOT / "assets" / "vae_real.pt")}}
+    cfg = validate(compose(["method=gcl"])).method
     n_slots, steps = 2, 30
     runs = []
     for stack in ("ours", "torchrl"):
         torch.manual_seed(0)
         curriculum = build_curriculum(cfg, real_tasks_small, n_slots, "cpu", seed=0)
-        env = BarnNavEnv(2 * n_slots, backend="mujoco", tasks=real_tasks_small,
-                         sim=BarnNavEnv(1, backend="mujoco").sim.__class__(time_limit_s=1.5), seed=0)
+        env = BarnNavEnv(2 * n_slots, backend="mujoco", tasks=real_tasks_small, sim=SimConfig(time_limit_s=1.5),
+                         seed=0)
         if stack == "ours":
             driver = CurriculumEnv(env, curriculum)
             td = driver.reset()
