@@ -5,7 +5,7 @@ values (``setting(default, gt=0)``, :func:`barn_nav.sim.config.setting`)::
 
     Config                        gcl train (configs/config.yaml)
       seed, run_dir, runs_root, resume
-      method    MethodConfig      gcl.curriculum.grounded: sampler, epsilon, ...
+      method    MethodConfig      gcl.curriculum.methods: sampler, epsilon, ...
                   ordered OrderedWindowConfig, vae VAEDecoderConfig, log CurriculumLogConfig,
                   teacher TeacherConfig (gcl.teacher) with its own ppo PPOConfig
       env       EnvConfig         backend, num_envs, ...; sim SimConfig, reward RewardConfig
@@ -61,7 +61,7 @@ from omegaconf.errors import OmegaConfBaseException
 from barn_nav.maps.paths import ROUTE_INFLATION
 from barn_nav.sim import BACKENDS
 from barn_nav.sim.config import RewardConfig, SettingError, SimConfig, check_fields, setting
-from gcl.curriculum.grounded import MethodConfig
+from gcl.curriculum.methods import MethodConfig
 from gcl.errors import UserError
 from gcl.logging import LoggerConfig
 from gcl.models import ModelConfig

@@ -12,7 +12,7 @@ from barn_nav.sim.config import SettingError
 from gcl.config import compose, validate
 from gcl.curriculum import (CurriculumTransform, EpsilonMixtureSampler, MethodConfig, OrderedTaskSampler,
                             UniformTaskSampler, build_curriculum)
-from gcl.curriculum.grounded import VAEDecoderConfig
+from gcl.curriculum.methods import VAEDecoderConfig
 from gcl.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -3,7 +3,7 @@
 # epsilon a slot plays a real training task instead (grounding). The teacher's reward is
 # the flexible regret between the antagonist and the student on the task it proposed.
 # The teacher's defaults (paper Table I: PPO lr 1e-4, 10 epochs) are gcl.teacher.TeacherConfig's;
-# every key: gcl/curriculum/grounded.py (MethodConfig) and docs/gcl.md.
+# every key: gcl/curriculum/methods.py (MethodConfig) and docs/gcl.md.
 name: gcl
 sampler: teacher
 antagonist: true

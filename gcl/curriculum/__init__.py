@@ -8,7 +8,7 @@ Pieces (each usable on its own, with any TorchRL env that takes a task at reset)
 * :mod:`gcl.curriculum.transform`: :class:`CurriculumTransform`, the TorchRL
   transform that fills the reset ``task`` entry from a sampler and scores the
   finished tasks (episode returns, regret).
-* :mod:`gcl.curriculum.grounded`: :func:`build_curriculum`, the trainer's factory
+* :mod:`gcl.curriculum.methods`: :func:`build_curriculum`, the trainer's factory
   from a ``configs/method/<name>.yaml`` node, and :class:`Curriculum`.
 
 Slots and the batched envs. With ``M`` task slots the trainer runs ``M`` envs
@@ -26,7 +26,7 @@ RL and Manual CL draw each episode's task on the device as the episode ends.
 See :mod:`gcl.curriculum.transform` and ``docs/gcl.md``.
 """
 
-from gcl.curriculum.grounded import Curriculum, MethodConfig, build_curriculum
+from gcl.curriculum.methods import Curriculum, MethodConfig, build_curriculum
 from gcl.curriculum.samplers import (EpsilonMixtureSampler, OrderedTaskSampler, TaskSampler,
                                      TeacherTaskSampler, UniformTaskSampler)
 from gcl.curriculum.transform import CurriculumTransform
