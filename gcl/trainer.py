@@ -44,7 +44,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from gcl.config import CompileConfig, load, to_dict, to_yaml, validate
 from gcl.errors import UserError
-from gcl.evaluate import EvalResult, evaluate, load_taskset, make_base_env, task_splits
+from gcl.env_factory import load_taskset, make_base_env, task_splits
+from gcl.evaluate import EvalResult, evaluate
 from gcl.logging import RunLogger
 from gcl.models import make_agent_modules
 from gcl.ppo import PPOAgent, TrainingDiverged

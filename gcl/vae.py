@@ -310,7 +310,7 @@ def real_training_tasks(taskset, env_config: str | Path | Mapping[str, Any]):
     """The real tasks GCL's VAE trains on: exactly the maps a training run trains on.
 
     That is the task set's train split minus the validation maps, as the trainer splits it
-    (:func:`gcl.evaluate.task_splits` with the env config's ``val_fraction`` and ``val_seed``).
+    (:func:`gcl.env_factory.task_splits` with the env config's ``val_fraction`` and ``val_seed``).
     The VAE never sees a validation or test map, so neither can its decoder's fallback pool
     (the training tasks stored in the checkpoint, see :class:`TaskDecoder`).
 
@@ -322,7 +322,7 @@ def real_training_tasks(taskset, env_config: str | Path | Mapping[str, Any]):
     Returns:
         The training :class:`~barn_nav.maps.TaskSet` (its ``grids`` are ``[N, 30, 30]`` bool).
     """
-    from gcl.evaluate import task_splits
+    from gcl.env_factory import task_splits
 
     if not isinstance(env_config, Mapping):
         from omegaconf import OmegaConf

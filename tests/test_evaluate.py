@@ -13,7 +13,8 @@ from torchrl.collectors import RandomPolicy
 from barn_nav.maps import TaskError
 from barn_nav.maps.generator import generate_taskset
 from barn_nav.maps.paths import shortest_paths
-from gcl.evaluate import barn_score, evaluate, make_base_env, summarize, task_splits
+from gcl.env_factory import make_base_env, task_splits
+from gcl.evaluate import barn_score, evaluate, summarize
 
 CONTROL_DT = 0.15
 

@@ -93,7 +93,7 @@ def test_shipped_checkpoints_never_saw_a_validation_or_test_map(which, default_s
     env.val_fraction / env.val_seed, gcl.config.EnvConfig), for CLUTR's generated ones; neither
     holds a validation or a test map."""
     from gcl.config import EnvConfig
-    from gcl.evaluate import task_splits
+    from gcl.env_factory import task_splits
 
     env = EnvConfig()
     splits = task_splits(default_set, env.val_fraction, env.val_seed)

@@ -110,7 +110,8 @@ def main(argv: list[str]) -> int:
     import torch
     from torchrl.collectors import RandomPolicy
 
-    from gcl.evaluate import evaluate, load_actor, load_taskset, make_base_env, task_splits
+    from gcl.env_factory import load_taskset, make_base_env, task_splits
+    from gcl.evaluate import evaluate, load_actor
 
     cfg, state, run = run_config(args.target, with_student=args.policy == "student")
     if args.tasks is not None:

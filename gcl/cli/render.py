@@ -175,7 +175,8 @@ def main(argv: list[str]) -> int:
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from gcl.evaluate import load_actor, make_base_env
+    from gcl.env_factory import make_base_env
+    from gcl.evaluate import load_actor
 
     env = make_base_env(env_cfg, 1, grid[None], args.seed)
     try:
