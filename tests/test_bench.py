@@ -6,7 +6,7 @@ import json
 
 import torch
 
-from gcl.bench import random_actions
+from barn_nav.bench import random_actions
 from gcl.cli import main
 
 
@@ -58,7 +58,7 @@ def test_bench_reference_compiles_its_step_once_and_defaults_to_the_env_substeps
     import jax
 
     from barn_nav.sim.config import SimConfig
-    from gcl.bench import bench_reference
+    from barn_nav.bench import bench_reference
 
     jax.config.update("jax_log_compiles", True)
     try:
@@ -75,7 +75,7 @@ def test_bench_parts_times_each_piece_of_an_mjx_step(capsys, taskset_path):
     assert main(["bench", "parts", "--backend", "mjx", "--device", "cpu", "--tasks", str(taskset_path),
                  "--num-envs", "4", "--reps", "1", "--json"]) == 0
     parts = {p["part"]: p for p in json.loads(capsys.readouterr().out)}
-    assert {"stack.step_and_maybe_reset (gcl train's env stack)", "env.step_and_maybe_reset", "env.step (no reset)",
+    assert {"stack.step_and_maybe_reset (CurriculumEnv)", "env.step_and_maybe_reset", "env.step (no reset)",
             "backend.step_and_reset", "backend.step", "jitted JAX step", "jitted JAX step + restarts on pool tasks",
             "  lidar scan (1 per step; every cylinder, XLA)", "  footprint collision (1 of 3 per step; near lattice cells)",
             "  footprint collision against every cylinder", "  lattice occupancy (1 per step)",

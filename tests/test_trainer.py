@@ -12,7 +12,7 @@ import torch
 from omegaconf import OmegaConf
 
 from barn_nav.sim.config import RewardConfig, SimConfig
-from gcl.cli.train import compose_config
+from gcl.config import compose
 from gcl.errors import UserError
 from gcl.trainer import Trainer
 
@@ -25,7 +25,7 @@ TINY = [
 
 
 def tiny_cfg(taskset_path, *overrides):
-    return compose_config([*TINY, f"env.taskset={taskset_path}", *overrides])
+    return compose([*TINY, f"env.taskset={taskset_path}", *overrides])
 
 
 def read_metrics(path):
@@ -43,7 +43,7 @@ def run(cfg, until=None):
 
 
 def test_env_config_carries_the_simulator_defaults():
-    env = compose_config(["preset=paper"]).env  # a preset that leaves the simulator alone
+    env = compose(["preset=paper"]).env  # a preset that leaves the simulator alone
     as_yaml = lambda cfg: {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}
     assert OmegaConf.to_container(env.sim) == as_yaml(SimConfig())
     assert OmegaConf.to_container(env.reward) == as_yaml(RewardConfig())
@@ -89,7 +89,7 @@ def test_stopped_and_resumed_run_matches_an_uninterrupted_one(taskset_path, tmp_
     straight, _ = run(tiny_cfg(taskset_path, f"method={method}", f"run_dir={tmp_path / 'a'}"))
     first, _ = run(tiny_cfg(taskset_path, f"method={method}", f"run_dir={tmp_path / 'b'}"), until=2)
     assert first.iteration == 2 and not (tmp_path / "b" / "eval").exists()
-    resumed, _ = run(compose_config([f"resume={tmp_path / 'b'}"]))
+    resumed, _ = run(compose([f"resume={tmp_path / 'b'}"]))
     assert resumed.iteration == 4
 
     def comparable(root):
@@ -120,9 +120,9 @@ def test_resume_without_checkpoint_is_an_error(tmp_path):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "config.yaml").write_text("seed: 0\n")
     with pytest.raises(UserError, match="no checkpoint"):
-        Trainer(compose_config([f"resume={tmp_path / 'run'}"]))
+        Trainer(compose([f"resume={tmp_path / 'run'}"]))
     with pytest.raises(UserError, match="no such run directory"):
-        Trainer(compose_config([f"resume={tmp_path / 'absent'}"]))
+        Trainer(compose([f"resume={tmp_path / 'absent'}"]))
 
 
 def test_nan_reward_stops_with_a_clear_error_and_keeps_the_checkpoint(taskset_path, tmp_path):

@@ -11,7 +11,7 @@ from torchrl.envs import TransformedEnv
 from barn_nav.env import BarnNavEnv
 from barn_nav.sim.config import SimConfig
 from barn_nav.sim.mujoco_backend import MujocoBackend
-from gcl.cli.train import compose_config
+from gcl.config import compose
 from gcl.trainer import CurriculumEnv, Trainer
 
 TINY = [
@@ -51,7 +51,7 @@ def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_
     iteration's other reads are the boundary's (logging, the curriculum's tables, the restarts' reset)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    trainer = Trainer(compose_config([*TINY, f"env.taskset={taskset_path}", f"method={method}",
+    trainer = Trainer(compose([*TINY, f"env.taskset={taskset_path}", f"method={method}",
                                       f"run_dir={tmp_path / 'run'}", "trainer.iterations=3"]))
     try:
         agents = 2 if trainer.antagonist is not None else 1
@@ -84,9 +84,10 @@ def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_
 
 def test_bench_env_makes_the_backend_calls_of_a_training_step(taskset_path, tmp_path, backend_calls):
     """``gcl bench env`` times the stack training steps: per step one ``step_and_reset``, nothing else."""
-    from gcl.bench import bench_env
+    from barn_nav.bench import bench_env
+    from gcl.bench import training_stack
 
-    trainer = Trainer(compose_config([*TINY, f"env.taskset={taskset_path}", f"run_dir={tmp_path / 'run'}",
+    trainer = Trainer(compose([*TINY, f"env.taskset={taskset_path}", f"run_dir={tmp_path / 'run'}",
                                       "trainer.iterations=1"]))
     try:
         assert isinstance(trainer.env, CurriculumEnv) and trainer.env.env is trainer.base_env
@@ -96,7 +97,7 @@ def test_bench_env_makes_the_backend_calls_of_a_training_step(taskset_path, tmp_
     finally:
         trainer.close()
     backend_calls.update(dict.fromkeys(BACKEND_CALLS, 0))
-    result = bench_env(backend="mujoco", num_envs=4, steps=7, warmup_steps=2)
+    result = bench_env(backend="mujoco", num_envs=4, steps=7, warmup_steps=2, stack=training_stack)
     assert result.steps_per_s > 0
     bench = dict(backend_calls)
     assert train == {"step": 0, "step_and_reset": 12, "reset": 0, "restart": 0}

@@ -5,15 +5,16 @@
     gcl bench maps [--n 3000] [--json]
     gcl bench train [--iterations 5] [--warmup 2] [--profile 30] [--json] [key=value ...]
 
-``env`` times :class:`barn_nav.env.BarnNavEnv` through the TorchRL API and, in the
-same run (``--reference``, the default), the naive MJX reference of
-:mod:`gcl.bench`, each in a fresh process, for every ``--num-envs`` given; the
+``env`` times the env stack ``gcl train`` steps (:func:`gcl.bench.training_stack` over a
+:class:`barn_nav.env.BarnNavEnv`, through the TorchRL API) and, in the
+same run (``--reference``, the default), the naive MJX reference, both benchmarks of
+:mod:`barn_nav.bench`, each in a fresh process, for every ``--num-envs`` given; the
 table's last column is the env's speed over each row's at the same size. ``parts``
 times the pieces of one env step one by one (JAX step and its lidar, collision and
 route lookup, DLPack, TensorDicts, partial resets, route-field cache; the other ways to
 cast the lidar are timed by ``benchmarks/lidar_variants.py``). ``train``
 times whole iterations of a ``gcl train`` config (the same ``key=value``
-overrides): collection, PPO update, curriculum.
+overrides; :func:`gcl.bench.bench_train`): collection, PPO update, curriculum.
 See ``docs/benchmarks.md``.
 """
 
@@ -21,9 +22,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 
-from gcl.bench import REFERENCE_WARMUP_STEPS, WARMUP_STEPS
+from barn_nav.bench import REFERENCE_WARMUP_STEPS, WARMUP_STEPS
 from gcl.errors import UserError
 
 
@@ -120,7 +122,8 @@ def _load_tasks(spec: str):
 
 
 def _bench_env(args) -> int:
-    from gcl.bench import format_table, run_isolated
+    from barn_nav.bench import format_table, run_isolated
+    from gcl.bench import training_stack
 
     if args.reference_batch < 0:
         raise UserError(f"--reference-batch must be 0 (all in one call) or positive, got {args.reference_batch}")
@@ -135,7 +138,8 @@ def _bench_env(args) -> int:
     for num_envs in args.num_envs:
         common = dict(num_envs=num_envs, seed=args.seed, tasks=tasks)
         results.append(run_isolated("env", backend=args.backend, device=args.device, steps=args.steps, sim=sim,
-                                    warmup_steps=args.warmup_steps, check_actions=args.action_check, **common))
+                                    warmup_steps=args.warmup_steps, check_actions=args.action_check,
+                                    stack=functools.partial(training_stack, seed=args.seed), **common))
         if args.reference and (args.reference_max_envs is None or num_envs <= args.reference_max_envs):
             for substeps in args.reference_substeps:
                 try:
@@ -159,14 +163,15 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _bench_parts(args) -> int:
-    from gcl.bench import format_parts, run_isolated
+    from barn_nav.bench import format_parts, run_isolated
+    from gcl.bench import training_stack
 
     if args.num_envs < 1 or args.reps < 1:
         raise UserError(f"--num-envs and --reps must be at least 1 (got {args.num_envs}, {args.reps})")
     parts = run_isolated("parts", backend=args.backend, num_envs=args.num_envs, reps=args.reps,
                          device=args.device, seed=args.seed, tasks=_load_tasks(args.tasks),
                          sim=_sim_settings(args.sim),
-                         check_actions=args.action_check)
+                         check_actions=args.action_check, stack=functools.partial(training_stack, seed=args.seed))
     if args.json:
         print(json.dumps([dataclasses.asdict(p) for p in parts], indent=2))
     else:

@@ -28,21 +28,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from gcl.config import auto_preset, compose, run_app
+from gcl.config import run_app
 from gcl.errors import UserError, guarded
 from gcl.resources import HYDRA_CONFIG_PATH
-
-#: ``gcl.cli.eval`` and ``gcl.bench`` compose a config through this name (new code: :func:`gcl.config.compose`)
-compose_config = compose
-
-
-def resolve_auto_preset(overrides: list[str]) -> list[str]:
-    """``overrides`` with ``preset=auto`` (given, or the default) named as :func:`~gcl.config.auto_preset`'s choice."""
-    named = [item for item in overrides if item != "preset=auto"]
-    if not any(item.split("=", 1)[0] == "preset" for item in named):
-        named.append(f"preset={auto_preset()}")
-    return named
-
 
 def run_training(cfg: DictConfig) -> int:
     """Train one run from a composed config; print where its results are. Returns the exit status."""
