@@ -14,6 +14,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from barn_nav.maps import TaskError, TaskSet
+from barn_nav.sim.config import SettingError
 
 
 def task_splits(taskset: TaskSet, val_fraction: float, val_seed: int) -> dict[str, TaskSet]:
@@ -30,7 +31,8 @@ def task_splits(taskset: TaskSet, val_fraction: float, val_seed: int) -> dict[st
         raise TaskError("the task set has no train split (give an imported set one with "
                         "gcl maps import --split)")
     if not 0.0 <= val_fraction < 1.0:
-        raise TaskError(f"val_fraction must be in [0, 1), got {val_fraction}")
+        raise SettingError("val_fraction", val_fraction, "must be in [0, 1)",
+                           f"val_fraction must be in [0, 1), got {val_fraction}")
     n_val = int(round(val_fraction * len(train_idx)))
     if val_fraction > 0:
         if len(train_idx) < 2:

@@ -10,13 +10,16 @@ class UserError(Exception):
 
 
 def guarded(fn, *args) -> int:
-    """Call ``fn(*args)``; its exit status, or 2 after one line ``gcl: error: <message>`` on bad input
-    (:class:`UserError`, and :class:`barn_nav.maps.TaskError` with its :class:`~barn_nav.sim.config.SettingError`)."""
+    """Call ``fn(*args)``; its exit status, or 2 after one line ``gcl: error: <message>`` on bad input:
+    :class:`UserError`, a bad task or task file (:class:`barn_nav.maps.TaskError`), a bad setting
+    (:class:`barn_nav.sim.config.SettingError`) and a device that is not there
+    (:class:`barn_nav.sim.config.DeviceError`)."""
     from barn_nav.maps import TaskError
+    from barn_nav.sim.config import DeviceError, SettingError
 
     try:
         rc = fn(*args)
-    except (UserError, TaskError) as exc:
+    except (UserError, TaskError, SettingError, DeviceError) as exc:
         print(f"gcl: error: {exc}", file=sys.stderr)
         return 2
     return int(rc or 0)

@@ -14,7 +14,7 @@ from barn_nav import geometry as G
 from barn_nav.maps import TaskError
 from barn_nav.sim import make_backend
 from barn_nav.mjcf import compile_slot_scene
-from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.config import DeviceError, RewardConfig, SettingError, SimConfig
 from barn_nav.sim.lidar import ray_circle_ranges, ray_circle_ranges_np
 from barn_nav.sim.mjx_backend import MjxBackend, MjxSim
 from barn_nav.sim.mujoco_backend import MujocoBackend
@@ -288,7 +288,7 @@ def test_the_lidar_is_chosen_by_the_jax_platform_not_by_a_setting():
     core = MjxSim(sim, RewardConfig(), _slot_model(sim), device=jax.devices("cpu")[0])
     assert not core.on_gpu  # every cylinder in XLA here; on a GPU the lattice kernel (tests/test_lidar_lattice.py)
     for removed in ("lidar_chunk", "lidar_method", "mjx_kinematics"):  # speed settings are not the user's
-        with pytest.raises(TaskError, match=f"unknown key '{removed}'"):
+        with pytest.raises(SettingError, match=f"unknown key '{removed}'"):
             SimConfig.from_dict({removed: 0})
 
 
@@ -303,24 +303,24 @@ def test_bad_input(backends):
     mask = torch.ones(N, dtype=torch.bool)
     good = hand_made_tasks()
     for backend in backends:
-        with pytest.raises(TaskError, match=r"grids must be a bool tensor of shape \[4, 30, 30\]"):
+        with pytest.raises(ValueError, match=r"grids must be a bool tensor of shape \[4, 30, 30\]"):
             backend.reset(mask, good[:, :29])
-        with pytest.raises(TaskError, match="grids must be a bool tensor"):
+        with pytest.raises(ValueError, match="grids must be a bool tensor"):
             backend.reset(mask, good.float())
-        with pytest.raises(TaskError, match="mask must be a bool tensor"):
+        with pytest.raises(ValueError, match="mask must be a bool tensor"):
             backend.reset(mask[:3], good)
         crowded = good.clone()
         crowded[2, 1:29] = True
         with pytest.raises(TaskError, match="task 2 has 840 occupied interior cells.*sim.max_interior_obstacles"):
             backend.reset(mask, crowded)
         backend.reset(torch.tensor([True, True, False, True]), crowded)  # rows outside the mask are ignored
-        with pytest.raises(TaskError, match=r"action must be a float tensor of shape \[4, 2\]"):
+        with pytest.raises(ValueError, match=r"action must be a float tensor of shape \[4, 2\]"):
             backend.step(torch.zeros(N, 3))
-        with pytest.raises(TaskError, match="set_state: missing keys"):
+        with pytest.raises(ValueError, match="set_state: missing keys"):
             backend.set_state({"pose": torch.zeros(N, 3)})
-    with pytest.raises(TaskError, match="unknown simulation backend 'bullet'"):
+    with pytest.raises(SettingError, match="unknown simulation backend 'bullet'"):
         make_backend("bullet", 2)
-    with pytest.raises(TaskError, match="CPU only"):
+    with pytest.raises(DeviceError, match="CPU only"):
         MujocoBackend(1, device="meta")
 
 
@@ -331,14 +331,14 @@ def test_mjx_task_pool_errors_and_reload():
     backend.reset(torch.ones(N, dtype=torch.bool), tasks)
     actions = straight_then_random(4)
     rows = torch.arange(N).flip(0)
-    with pytest.raises(TaskError, match="no task pool; call load_pool first"):
+    with pytest.raises(RuntimeError, match="no task pool; call load_pool first"):
         backend.step_and_reset(actions[0], rows)
     crowded = tasks.clone()
     crowded[2, 1:29] = True
     with pytest.raises(TaskError, match="task 2 has 840 occupied interior cells"):
         backend.load_pool(crowded)
     backend.load_pool(tasks)
-    with pytest.raises(TaskError, match=r"rows must be an int tensor of shape \[4\]"):
+    with pytest.raises(ValueError, match=r"rows must be an int tensor of shape \[4\]"):
         backend.step_and_reset(actions[0], rows.float())
     for action in actions[:25]:
         stepped, restarted = backend.step_and_reset(action, rows)

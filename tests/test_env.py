@@ -126,15 +126,15 @@ def test_task_for_env_not_reset_is_an_error(env):
 
 
 @pytest.mark.parametrize(
-    "task, match",
+    "task, error, match",
     [
-        (torch.zeros(N, 30, 29, dtype=torch.bool), "shape"),
-        (torch.zeros(N, 30, 30, dtype=torch.float32), "bool"),
+        (torch.zeros(N, 30, 29, dtype=torch.bool), ValueError, "shape"),
+        (torch.zeros(N, 30, 30, dtype=torch.float32), TypeError, "bool"),
     ],
 )
-def test_bad_task_raises_task_error(env, task, match):
+def test_a_reset_task_of_the_wrong_shape_or_dtype_is_an_argument_error(env, task, error, match):
     td = TensorDict({"task": task}, batch_size=[N])
-    with pytest.raises(TaskError, match=match):
+    with pytest.raises(error, match=match):
         env.reset(td)
 
 
@@ -255,9 +255,9 @@ def test_reset_takes_pool_rows_before_grids_and_checks_them(env):
     td = env.reset(TensorDict({"_reset": torch.tensor([[False], [True], [False]]),
                                "task_index": torch.tensor([0, EMPTY, 0])}, [N]))
     assert env.current_task_index.tolist() == [WALL, EMPTY, 3]  # rows of envs not reset are ignored
-    with pytest.raises(TaskError, match=r"'task_index' of env 2 is 4, beyond the env's task pool of 4 tasks"):
+    with pytest.raises(ValueError, match=r"'task_index' of env 2 is 4, beyond the env's task pool of 4 tasks"):
         env.reset(TensorDict({"task_index": torch.tensor([0, 1, 4])}, [N]))
-    with pytest.raises(TaskError, match="'task_index' must be an int tensor of 3 rows"):
+    with pytest.raises(TypeError, match="'task_index' must be an int tensor of 3 rows"):
         env.reset(TensorDict({"task_index": torch.zeros(N)}, [N]))
 
 

@@ -13,6 +13,7 @@ from torchrl.collectors import RandomPolicy
 from barn_nav.maps import TaskError
 from barn_nav.maps.generator import generate_taskset
 from barn_nav.maps.paths import shortest_paths
+from barn_nav.sim.config import SettingError
 from gcl.env_factory import make_base_env, task_splits
 from gcl.evaluate import barn_score, evaluate, summarize
 
@@ -79,7 +80,7 @@ def test_task_splits_are_fixed_disjoint_and_keep_test_out():
     names = [set(a[s].names) for s in ("train", "val", "test")]
     assert not (names[0] & names[1]) and not (names[0] & names[2]) and not (names[1] & names[2])
     assert set(a["test"].names) == set(ts.subset("test").names)
-    with pytest.raises(TaskError, match="val_fraction"):
+    with pytest.raises(SettingError, match="val_fraction"):
         task_splits(ts, 1.0, 0)
 
 

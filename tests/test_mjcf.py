@@ -11,7 +11,7 @@ import pytest
 from barn_nav import geometry as G
 from barn_nav import mjcf
 from barn_nav.maps import TaskError
-from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.config import RewardConfig, SettingError, SimConfig
 from barn_nav.sim.lidar import footprint_collides_np, ray_circle_ranges_np
 
 BARN = Path(__file__).resolve().parents[2] / "shared" / "barn"
@@ -172,11 +172,11 @@ def test_configs():
     np.testing.assert_allclose(sim.beam_angles()[[0, -1]], np.deg2rad([-135, 135]))
     assert SimConfig.from_dict({"num_beams": 8, "laser_offset": [0.1, 0, 0.3]}).laser_offset == (0.1, 0.0, 0.3)
     assert RewardConfig.from_dict({"success": 5}).success == 5
-    with pytest.raises(TaskError, match="unknown key 'beams'"):
+    with pytest.raises(SettingError, match="unknown key 'beams'"):
         SimConfig.from_dict({"beams": 3})
-    with pytest.raises(TaskError, match="unknown key 'bonus'"):
+    with pytest.raises(SettingError, match="unknown key 'bonus'"):
         RewardConfig.from_dict({"bonus": 3})
-    with pytest.raises(TaskError, match="invalid max_range"):
+    with pytest.raises(SettingError, match="invalid max_range"):
         SimConfig(max_range=-1.0)
 
 

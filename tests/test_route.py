@@ -9,11 +9,10 @@ import pytest
 import torch
 
 from barn_nav import geometry as G
-from barn_nav.maps import TaskError
 from barn_nav.maps.dataset import default_taskset
 from barn_nav.maps.paths import cspace_free, has_route
 from barn_nav.sim import make_backend, route
-from barn_nav.sim.config import RewardConfig
+from barn_nav.sim.config import RewardConfig, SettingError
 
 
 def gated_wall() -> np.ndarray:
@@ -116,9 +115,9 @@ def test_reward_pays_the_route_distance_covered(backend):
 
 
 def test_bad_progress_distance_is_rejected():
-    with pytest.raises(TaskError, match="progress_distance"):
+    with pytest.raises(SettingError, match="progress_distance"):
         RewardConfig(progress_distance="manhattan")
-    with pytest.raises(TaskError, match="progress_distance"):
+    with pytest.raises(SettingError, match="progress_distance"):
         RewardConfig.from_dict({"progress_distance": "geodesic"})
 
 

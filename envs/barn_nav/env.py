@@ -267,7 +267,7 @@ class BarnNavEnv(EnvBase):
                 raise_slot_misfit(by_grid, given, self.sim.max_interior_obstacles, source="reset 'task'")
             if flags[2]:
                 env = int(beyond.nonzero()[0, 0])
-                raise TaskError(f"reset 'task_index' of env {env} is {int(rows[env])}, beyond the env's task pool "
+                raise ValueError(f"reset 'task_index' of env {env} is {int(rows[env])}, beyond the env's task pool "
                                 f"of {len(self.tasks)} tasks")
         out = self._backend.restart(mask & ~by_grid, rows)  # masked selects: no host read
         if given is not None and flags[3]:
@@ -282,15 +282,15 @@ class BarnNavEnv(EnvBase):
     def _check_task_rows(self, task: torch.Tensor) -> torch.Tensor:
         n = self.num_envs
         if task.shape != (n, GRID_SIZE, GRID_SIZE):
-            raise TaskError(f"reset 'task' must have shape [{n}, {GRID_SIZE}, {GRID_SIZE}], got {list(task.shape)}")
+            raise ValueError(f"reset 'task' must have shape [{n}, {GRID_SIZE}, {GRID_SIZE}], got {list(task.shape)}")
         if task.dtype != torch.bool:
-            raise TaskError(f"reset 'task' must be a bool tensor, got dtype {task.dtype}")
+            raise TypeError(f"reset 'task' must be a bool tensor, got dtype {task.dtype}")
         return task.to(self.device)
 
     def _check_task_index(self, index: torch.Tensor) -> torch.Tensor:
         n = self.num_envs
         if index.numel() != n or index.dtype not in (torch.int32, torch.int64):
-            raise TaskError(f"'task_index' must be an int tensor of {n} rows, got {index.dtype} {list(index.shape)}")
+            raise TypeError(f"'task_index' must be an int tensor of {n} rows, got {index.dtype} {list(index.shape)}")
         return index.to(self.device, torch.int64).reshape(n)
 
     # ------------------------------------------------------------------- step

@@ -3,7 +3,8 @@
 Each command lives in its own module ``gcl.cli.<command>`` exposing
 ``main(argv: list[str]) -> int``. ``train`` is a Hydra app (overrides as
 ``key=value``); the others use argparse. Errors that come from bad input
-(:class:`barn_nav.TaskError`, :class:`gcl.errors.UserError`) print one line
+(:class:`gcl.errors.UserError`, :class:`barn_nav.TaskError`, barn_nav's
+:class:`~barn_nav.sim.config.SettingError` and :class:`~barn_nav.sim.config.DeviceError`) print one line
 ``gcl: error: ...`` and exit with status 2.
 """
 

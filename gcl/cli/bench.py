@@ -97,8 +97,7 @@ def _sim_settings(pairs: list[str]) -> dict:
     """``["max_range=5", ...]`` -> a checked ``SimConfig`` mapping (values parsed as YAML scalars)."""
     import yaml
 
-    from barn_nav.maps import TaskError
-    from barn_nav.sim.config import SimConfig
+    from barn_nav.sim.config import SettingError, SimConfig
 
     settings = {}
     for pair in pairs:
@@ -108,7 +107,7 @@ def _sim_settings(pairs: list[str]) -> dict:
         settings[key] = yaml.safe_load(value)
     try:
         SimConfig.from_dict(settings)
-    except (TaskError, TypeError, ValueError) as exc:
+    except (SettingError, TypeError, ValueError) as exc:
         raise UserError(f"--sim: {exc}") from None
     return settings
 

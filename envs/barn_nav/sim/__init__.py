@@ -40,13 +40,16 @@ __all__ = ["BACKENDS", "STATE_KEYS", "RewardConfig", "SimConfig", "check_action"
 
 def make_backend(name: str, num_envs: int, sim: SimConfig | None = None, reward: RewardConfig | None = None,
                  device: str = "cpu", seed: int = 0):
-    """Instantiate backend ``name`` (``"mjx"`` or ``"mujoco"``); unknown names raise ``TaskError``."""
+    """Instantiate backend ``name`` (``"mjx"`` or ``"mujoco"``); unknown names raise
+    :class:`~barn_nav.sim.config.SettingError`, a device the backend cannot use
+    :class:`~barn_nav.sim.config.DeviceError`."""
     import importlib
 
-    from barn_nav.maps.taskset import TaskError
+    from barn_nav.sim.config import SettingError
 
     if name not in BACKENDS:
-        raise TaskError(f"unknown simulation backend {name!r}; expected one of {', '.join(BACKENDS)}")
+        raise SettingError("backend", name, f"must be one of {', '.join(BACKENDS)}",
+                           f"unknown simulation backend {name!r}; expected one of {', '.join(BACKENDS)}")
     module, cls = BACKENDS[name].split(":")
     return getattr(importlib.import_module(module), cls)(num_envs, sim=sim, reward=reward, device=device, seed=seed)
 
@@ -61,7 +64,8 @@ def _describe(x) -> str:
 
 
 def check_reset_args(mask, grids, num_envs: int, num_slots: int, name: str, check_tasks: bool = True) -> None:
-    """Raise ``TaskError`` unless ``mask [N]`` and ``grids [N, 30, 30]`` are bool tensors fitting the scene.
+    """Raise ``ValueError`` unless ``mask [N]`` and ``grids [N, 30, 30]`` are bool tensors, ``TaskError``
+    unless the selected grids fit the scene.
 
     ``check_tasks=False`` checks types and shapes only, not that the selected tasks fit the slot
     scene (that check reads the grids: one host sync on a GPU); for callers that validated them.
@@ -69,32 +73,27 @@ def check_reset_args(mask, grids, num_envs: int, num_slots: int, name: str, chec
     import torch
 
     from barn_nav import geometry as G
-    from barn_nav.maps.taskset import TaskError
     from barn_nav.mjcf import check_slot_tasks
 
     if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or tuple(mask.shape) != (num_envs,):
-        raise TaskError(f"{name}.reset: mask must be a bool tensor of shape [{num_envs}], got {_describe(mask)}")
+        raise ValueError(f"{name}.reset: mask must be a bool tensor of shape [{num_envs}], got {_describe(mask)}")
     want = (num_envs, G.GRID_SIZE, G.GRID_SIZE)
     if not isinstance(grids, torch.Tensor) or grids.dtype != torch.bool or tuple(grids.shape) != want:
-        raise TaskError(f"{name}.reset: grids must be a bool tensor of shape {list(want)}, got {_describe(grids)}")
+        raise ValueError(f"{name}.reset: grids must be a bool tensor of shape {list(want)}, got {_describe(grids)}")
     if check_tasks:
         check_slot_tasks(mask.to(grids.device), grids, num_slots, source=f"{name}.reset")
 
 
 def check_state_keys(state, name: str) -> None:
-    """Raise ``TaskError`` unless a ``set_state`` dict holds every key of :data:`STATE_KEYS`."""
-    from barn_nav.maps.taskset import TaskError
-
+    """Raise ``ValueError`` unless a ``set_state`` dict holds every key of :data:`STATE_KEYS`."""
     missing = [k for k in STATE_KEYS if k not in state]
     if missing:
-        raise TaskError(f"{name}.set_state: missing keys {', '.join(missing)}")
+        raise ValueError(f"{name}.set_state: missing keys {', '.join(missing)}")
 
 
 def check_action(action, num_envs: int, name: str) -> None:
-    """Raise ``TaskError`` unless ``action`` is a float tensor ``[N, 2]``."""
+    """Raise ``ValueError`` unless ``action`` is a float tensor ``[N, 2]``."""
     import torch
 
-    from barn_nav.maps.taskset import TaskError
-
     if not isinstance(action, torch.Tensor) or tuple(action.shape) != (num_envs, 2) or not action.is_floating_point():
-        raise TaskError(f"{name}.step: action must be a float tensor of shape [{num_envs}, 2], got {_describe(action)}")
+        raise ValueError(f"{name}.step: action must be a float tensor of shape [{num_envs}, 2], got {_describe(action)}")

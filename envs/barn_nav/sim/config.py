@@ -23,24 +23,26 @@ from typing import Any
 
 import numpy as np
 
-from barn_nav.maps.taskset import TaskError
-
 #: the bounds a field may declare in :func:`setting`: ``name: (test, text)``
 BOUNDS = {"gt": (operator.gt, ">"), "ge": (operator.ge, ">="), "lt": (operator.lt, "<"), "le": (operator.le, "<=")}
 
 
-class SettingError(TaskError):
-    """A settings field got a value it does not take.
+class SettingError(ValueError):
+    """A setting is wrong: a field got a value it does not take, or a key names no field.
 
     Attributes:
-        key: the field's name.
+        key: the field's name (or the unknown key).
         value: the value given.
         rule: what the field takes (``"must be > 0"``).
     """
 
-    def __init__(self, key: str, value: Any, rule: str):
+    def __init__(self, key: str, value: Any, rule: str, message: str | None = None):
         self.key, self.value, self.rule = key, value, rule
-        super().__init__(f"invalid {key}={value!r}: {rule}")
+        super().__init__(message or f"invalid {key}={value!r}: {rule}")
+
+
+class DeviceError(RuntimeError):
+    """The device asked for is not there, or a backend does not run on it (``env.device``)."""
 
 
 def setting(default: Any, **rule: Any) -> Any:
@@ -106,18 +108,20 @@ def check_fields(settings: Any) -> None:
 
 
 def _from_mapping(cls, data: Mapping[str, Any] | None):
-    """``cls`` from a mapping of its fields (sequences become tuples); unknown keys raise :class:`TaskError`."""
+    """``cls`` from a mapping of its fields (sequences become tuples); unknown keys raise :class:`SettingError`."""
     if data is None:
         return cls()
     if isinstance(data, cls):
         return data
     if not hasattr(data, "items"):
-        raise TaskError(f"{cls.__name__}: expected a mapping of settings, got {type(data).__name__}")
+        raise SettingError(cls.__name__, data, "expected a mapping of settings",
+                           f"{cls.__name__}: expected a mapping of settings, got {type(data).__name__}")
     known = {f.name for f in dataclasses.fields(cls)}
     values = dict(data.items())
     for key in values:
         if key not in known:
-            raise TaskError(f"{cls.__name__}: unknown key {key!r} (known: {', '.join(sorted(known))})")
+            raise SettingError(key, values[key], "unknown key",
+                               f"{cls.__name__}: unknown key {key!r} (known: {', '.join(sorted(known))})")
     return cls(**{k: tuple(v) if isinstance(v, Sequence) and not isinstance(v, str) else v for k, v in values.items()})
 
 
@@ -181,7 +185,7 @@ class SimConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "SimConfig":
-        """Build from a mapping of fields (``None``: the defaults); unknown keys raise :class:`TaskError`."""
+        """Build from a mapping of fields (``None``: the defaults); unknown keys raise :class:`SettingError`."""
         return _from_mapping(cls, data)
 
 
@@ -224,5 +228,5 @@ class RewardConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "RewardConfig":
-        """Build from a mapping of fields (``None``: the defaults); unknown keys raise :class:`TaskError`."""
+        """Build from a mapping of fields (``None``: the defaults); unknown keys raise :class:`SettingError`."""
         return _from_mapping(cls, data)

@@ -35,9 +35,8 @@ from mujoco import mjx
 
 from barn_nav import geometry as G
 from barn_nav import mjcf
-from barn_nav.maps.taskset import TaskError
 from barn_nav.sim import check_action, check_reset_args, check_state_keys, lidar, lidar_lattice, route, rules
-from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.config import DeviceError, RewardConfig, SimConfig
 
 
 class SimState(NamedTuple):
@@ -514,7 +513,7 @@ def _jax_device(device: torch.device):
     try:
         devices = jax.devices(platform)
     except RuntimeError as exc:
-        raise TaskError(f"mjx backend: JAX has no {platform} device for torch device {device} ({exc})") from None
+        raise DeviceError(f"mjx backend: JAX has no {platform} device for torch device {device} ({exc})") from None
     return devices[device.index or 0]
 
 
@@ -744,9 +743,9 @@ class MjxBackend:
 
     def _check_rows(self, rows: torch.Tensor, method: str) -> jax.Array:
         if self.pool is None:
-            raise TaskError(f"{self.name}.{method}: no task pool; call load_pool first")
+            raise RuntimeError(f"{self.name}.{method}: no task pool; call load_pool first")
         if rows.shape != (self.num_envs,) or rows.dtype not in (torch.int32, torch.int64):
-            raise TaskError(f"{self.name}.{method}: rows must be an int tensor of shape [{self.num_envs}], "
+            raise ValueError(f"{self.name}.{method}: rows must be an int tensor of shape [{self.num_envs}], "
                             f"got {rows.dtype} {list(rows.shape)}")
         return to_jax(rows.to(self.device, torch.int32))
 
@@ -770,7 +769,7 @@ class MjxBackend:
         One jitted call of masked selects, nothing read on the host. Needs :meth:`load_pool`.
         """
         if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or tuple(mask.shape) != (self.num_envs,):
-            raise TaskError(f"{self.name}.restart: mask must be a bool tensor of shape [{self.num_envs}]")
+            raise ValueError(f"{self.name}.restart: mask must be a bool tensor of shape [{self.num_envs}]")
         jax_rows = self._check_rows(rows, "restart")
         self.state, out = self._restart(self.state, self.pool, to_jax(mask.to(self.device)), jax_rows)
         return unpack_outputs(out)
@@ -833,7 +832,7 @@ class MjxBackend:
         return d
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes).
+        """Restore a :meth:`get_state` dict (raises ``ValueError`` on missing keys or shapes).
 
         An env that was on a pool row stays on it where this backend's pool holds the same task
         there; otherwise it gets its own copy of its task.
@@ -845,12 +844,12 @@ class MjxBackend:
                 continue
             value = state[key].to(self.device)
             if tuple(value.shape) != tuple(current.shape):
-                raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
+                raise ValueError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
                                 f"expected {list(current.shape)}")
             fields[key] = jnp.array(to_jax(value.contiguous()), dtype=current.dtype, copy=True)  # JAX's own (donated)
         grids = state["grids"].to(self.device, torch.bool).clone()
         if tuple(grids.shape) != tuple(self._own_grids.shape):
-            raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
+            raise ValueError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
                             f"expected {list(self._own_grids.shape)}")
         fields["route_field"] = self._route_fields(to_jax(grids))
         row = state["pool_row"].to(self.device, torch.int64)

@@ -23,9 +23,8 @@ import torch
 
 from barn_nav import geometry as G
 from barn_nav import mjcf
-from barn_nav.maps.taskset import TaskError
 from barn_nav.sim import check_action, check_reset_args, check_state_keys, route, rules
-from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.config import DeviceError, RewardConfig, SimConfig
 
 #: tasks whose route fields a ``MujocoBackend`` keeps (about 110 KB each)
 ROUTE_CACHE_TASKS: int = 1024
@@ -59,7 +58,7 @@ class MujocoBackend:
         self.sim, self.reward = sim or SimConfig(), reward or RewardConfig()
         self.device = torch.device(device)
         if self.device.type != "cpu":
-            raise TaskError(f"mujoco backend runs on the CPU only, got device {self.device}")
+            raise DeviceError(f"mujoco backend runs on the CPU only, got device {self.device}")
         base = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
         names = [base.geom(i).name for i in range(base.ngeom)]
         self._slot_geoms = np.array([i for i, n in enumerate(names) if n.startswith(mjcf.SLOT_PREFIX)])
@@ -72,7 +71,7 @@ class MujocoBackend:
         mujoco.mj_kinematics(base, scratch)
         if (base.site_bodyid[self._beam_sites] != self._laser_body).any() or \
                 np.ptp(scratch.site_xpos[self._beam_sites], axis=0).max() > 1e-12:
-            raise TaskError("mujoco backend: the rangefinder sites must share one body and one position "
+            raise ValueError("mujoco backend: the rangefinder sites must share one body and one position "
                             "(one laser), as assets/jackal.xml has them")
         self._ray_geom = np.zeros(len(self._beams), np.int32)
         self._ray_dist = np.zeros(len(self._beams))
@@ -225,9 +224,9 @@ class MujocoBackend:
     def restart(self, mask: torch.Tensor, rows: torch.Tensor) -> dict[str, torch.Tensor]:
         """Restart envs where ``mask [N]`` on pool rows ``rows [N]`` (int; -1: on the task they are on)."""
         if self.pool is None:
-            raise TaskError(f"{self.name}.restart: no task pool; call load_pool first")
+            raise RuntimeError(f"{self.name}.restart: no task pool; call load_pool first")
         if rows.shape != (self.num_envs,) or rows.dtype not in (torch.int32, torch.int64):
-            raise TaskError(f"{self.name}.restart: rows must be an int tensor of shape [{self.num_envs}], "
+            raise ValueError(f"{self.name}.restart: rows must be an int tensor of shape [{self.num_envs}], "
                             f"got {rows.dtype} {list(rows.shape)}")
         rows = rows.cpu().numpy()
         envs = np.flatnonzero(mask.cpu().numpy())
@@ -253,7 +252,7 @@ class MujocoBackend:
         Returns ``(step outputs, outputs after the restarts)`` (the second with ``reward`` 0).
         """
         if self.pool is None:
-            raise TaskError(f"{self.name}.step_and_reset: no task pool; call load_pool first")
+            raise RuntimeError(f"{self.name}.step_and_reset: no task pool; call load_pool first")
         out = self.step(action)
         return out, self.restart(out["terminated"] | out["truncated"], rows)
 
@@ -295,17 +294,17 @@ class MujocoBackend:
         return d
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes)."""
+        """Restore a :meth:`get_state` dict (raises ``ValueError`` on missing keys or shapes)."""
         check_state_keys(state, self.name)
         for key, dtype in _STATE_DTYPES.items():
             value = np.array(torch.as_tensor(state[key]).cpu().numpy(), dtype=dtype)
             if value.shape != getattr(self, key).shape:
-                raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
+                raise ValueError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
                                 f"expected {list(getattr(self, key).shape)}")
             setattr(self, key, value)
         grids = torch.as_tensor(state["grids"]).cpu().to(torch.bool).clone()
         if tuple(grids.shape) != tuple(self.grids.shape):
-            raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
+            raise ValueError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
                             f"expected {list(self.grids.shape)}")
         self.grids = grids
         self.route_field = self._route_fields(grids.numpy())
