@@ -21,8 +21,10 @@ interface shared with the ``mujoco`` backend, bridged by DLPack without host cop
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
 from functools import partial
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import barn_nav.sim  # noqa: F401  (sets the XLA memory flags before jax loads)
 import jax
@@ -517,6 +519,69 @@ def _jax_device(device: torch.device):
     return devices[device.index or 0]
 
 
+def _packed_step(core: MjxSim, state: SimState, pool: TaskPool | None, action):
+    state, out = core.step(state, action, pool)
+    return state, pack_outputs(out)
+
+
+def _packed_step_and_reset(core: MjxSim, state: SimState, pool: TaskPool, action, rows):
+    state, out, restarted = core.step_and_reset(state, pool, action, rows)
+    return state, pack_outputs(out), pack_outputs(restarted)
+
+
+def _packed_restart(core: MjxSim, state: SimState, pool: TaskPool, mask, rows):
+    state = core.restart(state, pool, mask, rows)
+    return state, pack_outputs(core.observe(state))
+
+
+def _packed_reset(core: MjxSim, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
+    state, cache, out = core.reset_masked(state, cache, mask, grids, bucket)
+    return state, cache, pack_outputs(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Compiled:
+    """The simulator of one ``(SimConfig, RewardConfig, device)`` and its jitted functions (:func:`_compiled`)."""
+
+    mj_model: mujoco.MjModel
+    core: MjxSim
+    reset_rows: Callable
+    reset_masked: Callable
+    step: Callable
+    step_and_reset: Callable
+    restart: Callable
+    make_pool: Callable
+    route_fields: Callable
+    rollout: Callable
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(sim: SimConfig, reward: RewardConfig, jax_device) -> _Compiled:
+    """The :class:`MjxSim` of a config on ``jax_device`` and its jitted functions, made once per process.
+
+    JAX keeps compiled code per jitted function and input shapes, so every :class:`MjxBackend` of
+    one config shares these functions: a backend of a size compiled before compiles nothing.
+    The state (and the route cache) is donated to the step, reset and restart, i.e. updated in
+    place: a reset writes its rows alone instead of copying every array of the batch (the route
+    fields are 56 KB per env). The outputs that torch views are arrays of their own
+    (:func:`pack_outputs`), never the state's.
+    """
+    mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=sim))
+    core = MjxSim(sim, reward, mj_model, device=jax_device)
+    return _Compiled(
+        mj_model=mj_model, core=core,
+        reset_rows=jax.jit(core.reset_rows),  # the bare row reset (benchmarks time it alone)
+        reset_masked=jax.jit(functools.partial(_packed_reset, core), static_argnames=("bucket",),
+                             donate_argnums=(0, 1)),
+        step=jax.jit(functools.partial(_packed_step, core), donate_argnums=0),
+        step_and_reset=jax.jit(functools.partial(_packed_step_and_reset, core), donate_argnums=0),
+        restart=jax.jit(functools.partial(_packed_restart, core), donate_argnums=0),
+        make_pool=jax.jit(core.make_pool),
+        route_fields=jax.jit(core.route_fields),
+        rollout=jax.jit(core.rollout, static_argnames=("auto_reset",)),
+    )
+
+
 def reset_bucket(num_envs: int) -> int:
     """Padded row count of a reset of few envs: 1/16 of the batch, at least 64 (at most the batch).
 
@@ -672,20 +737,15 @@ class MjxBackend:
         self.sim, self.reward = sim or SimConfig(), reward or RewardConfig()
         self.device = torch.device(device)
         self.jax_device = _jax_device(self.device)
-        self.mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
-        self.core = MjxSim(self.sim, self.reward, self.mj_model, device=self.jax_device)
-        self._reset_rows = jax.jit(self.core.reset_rows)  # the bare row reset (benchmarks time it alone)
-        # the state and the cache are donated, i.e. updated in place: a reset writes its rows alone instead
-        # of copying every array of the batch (the route fields are 56 KB per env). The outputs that torch
-        # views are arrays of their own (pack_outputs), never the state's
-        self._reset_masked = jax.jit(self._packed_reset, static_argnames=("bucket",), donate_argnums=(0, 1))
+        # backends of one config share the simulator and its jitted functions, so a second backend
+        # (an evaluation env beside the training env, a test's) reuses what the first compiled
+        compiled = _compiled(self.sim, self.reward, self.jax_device)
+        self.mj_model, self.core = compiled.mj_model, compiled.core
+        (self._reset_rows, self._reset_masked, self._step, self._step_and_reset, self._restart, self._make_pool,
+         self._route_fields, self._rollout) = (compiled.reset_rows, compiled.reset_masked, compiled.step,
+                                               compiled.step_and_reset, compiled.restart, compiled.make_pool,
+                                               compiled.route_fields, compiled.rollout)
         self.bucket = reset_bucket(self.num_envs)
-        self._step = jax.jit(self._packed_step, donate_argnums=0)
-        self._step_and_reset = jax.jit(self._packed_step_and_reset, donate_argnums=0)
-        self._restart = jax.jit(self._packed_restart, donate_argnums=0)
-        self._make_pool = jax.jit(self.core.make_pool)
-        self._route_fields = jax.jit(self.core.route_fields)
-        self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
         # committed to the device, like every later state and cache (so the first calls compile once)
         with jax.default_device(self.jax_device):
             self.state = jax.device_put(jax.jit(self.core.init_state, static_argnums=0)(self.num_envs), self.jax_device)
@@ -697,16 +757,10 @@ class MjxBackend:
         self._own_grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
 
     def _packed_step(self, state: SimState, pool: TaskPool | None, action):
-        state, out = self.core.step(state, action, pool)
-        return state, pack_outputs(out)
+        return _packed_step(self.core, state, pool, action)
 
     def _packed_step_and_reset(self, state: SimState, pool: TaskPool, action, rows):
-        state, out, restarted = self.core.step_and_reset(state, pool, action, rows)
-        return state, pack_outputs(out), pack_outputs(restarted)
-
-    def _packed_restart(self, state: SimState, pool: TaskPool, mask, rows):
-        state = self.core.restart(state, pool, mask, rows)
-        return state, pack_outputs(self.core.observe(state))
+        return _packed_step_and_reset(self.core, state, pool, action, rows)
 
     @property
     def grids(self) -> torch.Tensor:
@@ -773,10 +827,6 @@ class MjxBackend:
         jax_rows = self._check_rows(rows, "restart")
         self.state, out = self._restart(self.state, self.pool, to_jax(mask.to(self.device)), jax_rows)
         return unpack_outputs(out)
-
-    def _packed_reset(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
-        state, cache, out = self.core.reset_masked(state, cache, mask, grids, bucket)
-        return state, cache, pack_outputs(out)
 
     def reset(self, mask: torch.Tensor, grids: torch.Tensor, check_tasks: bool = True) -> dict[str, torch.Tensor]:
         """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored).
