@@ -21,8 +21,10 @@ interface shared with the ``mujoco`` backend, bridged by DLPack without host cop
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
 from functools import partial
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import barn_nav.sim  # noqa: F401  (sets the XLA memory flags before jax loads)
 import jax
@@ -35,9 +37,8 @@ from mujoco import mjx
 
 from barn_nav import geometry as G
 from barn_nav import mjcf
-from barn_nav.maps.taskset import TaskError
 from barn_nav.sim import check_action, check_reset_args, check_state_keys, lidar, lidar_lattice, route, rules
-from barn_nav.sim.config import RewardConfig, SimConfig
+from barn_nav.sim.config import DeviceError, RewardConfig, SimConfig
 
 
 class SimState(NamedTuple):
@@ -514,8 +515,71 @@ def _jax_device(device: torch.device):
     try:
         devices = jax.devices(platform)
     except RuntimeError as exc:
-        raise TaskError(f"mjx backend: JAX has no {platform} device for torch device {device} ({exc})") from None
+        raise DeviceError(f"mjx backend: JAX has no {platform} device for torch device {device} ({exc})") from None
     return devices[device.index or 0]
+
+
+def _packed_step(core: MjxSim, state: SimState, pool: TaskPool | None, action):
+    state, out = core.step(state, action, pool)
+    return state, pack_outputs(out)
+
+
+def _packed_step_and_reset(core: MjxSim, state: SimState, pool: TaskPool, action, rows):
+    state, out, restarted = core.step_and_reset(state, pool, action, rows)
+    return state, pack_outputs(out), pack_outputs(restarted)
+
+
+def _packed_restart(core: MjxSim, state: SimState, pool: TaskPool, mask, rows):
+    state = core.restart(state, pool, mask, rows)
+    return state, pack_outputs(core.observe(state))
+
+
+def _packed_reset(core: MjxSim, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
+    state, cache, out = core.reset_masked(state, cache, mask, grids, bucket)
+    return state, cache, pack_outputs(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Compiled:
+    """The simulator of one ``(SimConfig, RewardConfig, device)`` and its jitted functions (:func:`_compiled`)."""
+
+    mj_model: mujoco.MjModel
+    core: MjxSim
+    reset_rows: Callable
+    reset_masked: Callable
+    step: Callable
+    step_and_reset: Callable
+    restart: Callable
+    make_pool: Callable
+    route_fields: Callable
+    rollout: Callable
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(sim: SimConfig, reward: RewardConfig, jax_device) -> _Compiled:
+    """The :class:`MjxSim` of a config on ``jax_device`` and its jitted functions, made once per process.
+
+    JAX keeps compiled code per jitted function and input shapes, so every :class:`MjxBackend` of
+    one config shares these functions: a backend of a size compiled before compiles nothing.
+    The state (and the route cache) is donated to the step, reset and restart, i.e. updated in
+    place: a reset writes its rows alone instead of copying every array of the batch (the route
+    fields are 56 KB per env). The outputs that torch views are arrays of their own
+    (:func:`pack_outputs`), never the state's.
+    """
+    mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=sim))
+    core = MjxSim(sim, reward, mj_model, device=jax_device)
+    return _Compiled(
+        mj_model=mj_model, core=core,
+        reset_rows=jax.jit(core.reset_rows),  # the bare row reset (benchmarks time it alone)
+        reset_masked=jax.jit(functools.partial(_packed_reset, core), static_argnames=("bucket",),
+                             donate_argnums=(0, 1)),
+        step=jax.jit(functools.partial(_packed_step, core), donate_argnums=0),
+        step_and_reset=jax.jit(functools.partial(_packed_step_and_reset, core), donate_argnums=0),
+        restart=jax.jit(functools.partial(_packed_restart, core), donate_argnums=0),
+        make_pool=jax.jit(core.make_pool),
+        route_fields=jax.jit(core.route_fields),
+        rollout=jax.jit(core.rollout, static_argnames=("auto_reset",)),
+    )
 
 
 def reset_bucket(num_envs: int) -> int:
@@ -673,20 +737,15 @@ class MjxBackend:
         self.sim, self.reward = sim or SimConfig(), reward or RewardConfig()
         self.device = torch.device(device)
         self.jax_device = _jax_device(self.device)
-        self.mj_model = mujoco.MjModel.from_xml_string(mjcf.compile_slot_scene(sim=self.sim))
-        self.core = MjxSim(self.sim, self.reward, self.mj_model, device=self.jax_device)
-        self._reset_rows = jax.jit(self.core.reset_rows)  # the bare row reset (benchmarks time it alone)
-        # the state and the cache are donated, i.e. updated in place: a reset writes its rows alone instead
-        # of copying every array of the batch (the route fields are 56 KB per env). The outputs that torch
-        # views are arrays of their own (pack_outputs), never the state's
-        self._reset_masked = jax.jit(self._packed_reset, static_argnames=("bucket",), donate_argnums=(0, 1))
+        # backends of one config share the simulator and its jitted functions, so a second backend
+        # (an evaluation env beside the training env, a test's) reuses what the first compiled
+        compiled = _compiled(self.sim, self.reward, self.jax_device)
+        self.mj_model, self.core = compiled.mj_model, compiled.core
+        (self._reset_rows, self._reset_masked, self._step, self._step_and_reset, self._restart, self._make_pool,
+         self._route_fields, self._rollout) = (compiled.reset_rows, compiled.reset_masked, compiled.step,
+                                               compiled.step_and_reset, compiled.restart, compiled.make_pool,
+                                               compiled.route_fields, compiled.rollout)
         self.bucket = reset_bucket(self.num_envs)
-        self._step = jax.jit(self._packed_step, donate_argnums=0)
-        self._step_and_reset = jax.jit(self._packed_step_and_reset, donate_argnums=0)
-        self._restart = jax.jit(self._packed_restart, donate_argnums=0)
-        self._make_pool = jax.jit(self.core.make_pool)
-        self._route_fields = jax.jit(self.core.route_fields)
-        self._rollout = jax.jit(self.core.rollout, static_argnames=("auto_reset",))
         # committed to the device, like every later state and cache (so the first calls compile once)
         with jax.default_device(self.jax_device):
             self.state = jax.device_put(jax.jit(self.core.init_state, static_argnums=0)(self.num_envs), self.jax_device)
@@ -698,16 +757,10 @@ class MjxBackend:
         self._own_grids = torch.zeros(self.num_envs, G.GRID_SIZE, G.GRID_SIZE, dtype=torch.bool, device=self.device)
 
     def _packed_step(self, state: SimState, pool: TaskPool | None, action):
-        state, out = self.core.step(state, action, pool)
-        return state, pack_outputs(out)
+        return _packed_step(self.core, state, pool, action)
 
     def _packed_step_and_reset(self, state: SimState, pool: TaskPool, action, rows):
-        state, out, restarted = self.core.step_and_reset(state, pool, action, rows)
-        return state, pack_outputs(out), pack_outputs(restarted)
-
-    def _packed_restart(self, state: SimState, pool: TaskPool, mask, rows):
-        state = self.core.restart(state, pool, mask, rows)
-        return state, pack_outputs(self.core.observe(state))
+        return _packed_step_and_reset(self.core, state, pool, action, rows)
 
     @property
     def grids(self) -> torch.Tensor:
@@ -744,9 +797,9 @@ class MjxBackend:
 
     def _check_rows(self, rows: torch.Tensor, method: str) -> jax.Array:
         if self.pool is None:
-            raise TaskError(f"{self.name}.{method}: no task pool; call load_pool first")
+            raise RuntimeError(f"{self.name}.{method}: no task pool; call load_pool first")
         if rows.shape != (self.num_envs,) or rows.dtype not in (torch.int32, torch.int64):
-            raise TaskError(f"{self.name}.{method}: rows must be an int tensor of shape [{self.num_envs}], "
+            raise ValueError(f"{self.name}.{method}: rows must be an int tensor of shape [{self.num_envs}], "
                             f"got {rows.dtype} {list(rows.shape)}")
         return to_jax(rows.to(self.device, torch.int32))
 
@@ -770,14 +823,10 @@ class MjxBackend:
         One jitted call of masked selects, nothing read on the host. Needs :meth:`load_pool`.
         """
         if not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or tuple(mask.shape) != (self.num_envs,):
-            raise TaskError(f"{self.name}.restart: mask must be a bool tensor of shape [{self.num_envs}]")
+            raise ValueError(f"{self.name}.restart: mask must be a bool tensor of shape [{self.num_envs}]")
         jax_rows = self._check_rows(rows, "restart")
         self.state, out = self._restart(self.state, self.pool, to_jax(mask.to(self.device)), jax_rows)
         return unpack_outputs(out)
-
-    def _packed_reset(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
-        state, cache, out = self.core.reset_masked(state, cache, mask, grids, bucket)
-        return state, cache, pack_outputs(out)
 
     def reset(self, mask: torch.Tensor, grids: torch.Tensor, check_tasks: bool = True) -> dict[str, torch.Tensor]:
         """Restart envs where ``mask [N]`` on tasks ``grids [N, 30, 30]`` (other rows ignored).
@@ -833,7 +882,7 @@ class MjxBackend:
         return d
 
     def set_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore a :meth:`get_state` dict (raises :class:`TaskError` on missing keys or shapes).
+        """Restore a :meth:`get_state` dict (raises ``ValueError`` on missing keys or shapes).
 
         An env that was on a pool row stays on it where this backend's pool holds the same task
         there; otherwise it gets its own copy of its task.
@@ -845,12 +894,12 @@ class MjxBackend:
                 continue
             value = state[key].to(self.device)
             if tuple(value.shape) != tuple(current.shape):
-                raise TaskError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
+                raise ValueError(f"{self.name}.set_state: {key} has shape {list(value.shape)}, "
                                 f"expected {list(current.shape)}")
             fields[key] = jnp.array(to_jax(value.contiguous()), dtype=current.dtype, copy=True)  # JAX's own (donated)
         grids = state["grids"].to(self.device, torch.bool).clone()
         if tuple(grids.shape) != tuple(self._own_grids.shape):
-            raise TaskError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
+            raise ValueError(f"{self.name}.set_state: grids has shape {list(grids.shape)}, "
                             f"expected {list(self._own_grids.shape)}")
         fields["route_field"] = self._route_fields(to_jax(grids))
         row = state["pool_row"].to(self.device, torch.int64)
