@@ -146,6 +146,8 @@ def test_gcl_method_trains_student_and_antagonist(taskset_path, tmp_path):
 def test_wandb_offline_run_is_written_under_the_run_dir(taskset_path, tmp_path, monkeypatch):
     pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_SILENT", "true")
+    # wandb's console capture patches the process's stdout/stderr for good; pytest closes the files it patched
+    monkeypatch.setenv("WANDB_CONSOLE", "off")
     run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "logger=wandb", "trainer.iterations=2"))
     offline = list((tmp_path / "run" / "wandb").rglob("*.wandb"))
     assert offline, "no offline W&B run file was written"
