@@ -7,6 +7,11 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+try:  # wandb patches sys.stdout/stderr when this module is first imported: let that be the session's
+    import wandb.sdk.lib.console_capture  # noqa: F401  streams, not one test's capture, which pytest closes
+except ImportError:
+    pass
+
 from barn_nav.maps.generator import generate_taskset
 from barn_nav.maps.paths import shortest_paths
 
