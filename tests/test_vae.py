@@ -157,13 +157,24 @@ def test_missing_and_corrupt_checkpoints_are_user_errors(tmp_path):
     assert gcl_main(["vae", "eval", str(bad)]) == 2
 
 
-def test_cli_trains_a_checkpoint(tmp_path, capsys):
+def test_cli_trains_a_checkpoint(tmp_path):
+    """``gcl vae train`` as a user runs it, in a process of its own (a Hydra app run inside pytest's
+    process has left the captured streams closed for the tests after it)."""
+    import subprocess
+    import sys
+
+    def gcl(*args):
+        return subprocess.run([sys.executable, "-m", "gcl", "vae", "train", *args], capture_output=True,
+                              text=True, cwd=tmp_path, timeout=600)
+
     out = tmp_path / "vae.pt"
-    rc = gcl_main(["vae", "train", "--config", "generated", "data.n_per_pair=2", "data.fill_probs=[0.2]",
-                   "data.smooth_iters=[3]", "train.epochs=2", "model.channels=[8,16,16]", "eval.num_prior=16",
-                   f"out={out}"])
-    assert rc == 0 and out.is_file()
+    done = gcl("--config", "generated", "data.n_per_pair=2", "data.fill_probs=[0.2]", "data.smooth_iters=[3]",
+               "train.epochs=2", "model.channels=[8,16,16]", "eval.num_prior=16", f"out={out}")
+    assert done.returncode == 0, done.stderr
+    assert out.is_file()
     vae, train_grids, meta = TaskVAE.load(out)
     assert train_grids.shape == (2, 30, 30) and meta["config"]["train"]["epochs"] == 2
-    assert '"recon_iou"' in capsys.readouterr().out
-    assert gcl_main(["vae", "train", "train.nope=1"]) == 2
+    assert '"recon_iou"' in done.stdout
+    bad = gcl("train.nope=1")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().startswith("gcl: error:") and len(bad.stderr.strip().splitlines()) == 1
