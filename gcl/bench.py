@@ -49,19 +49,21 @@ class TrainBenchResult:
 
     Attributes:
         method: the config's ``method.name``.
+        seeds: seeds trained together (``seeds=``; 1 for a single run).
         backend, device: where the env ran.
-        num_envs: envs stepped together (students and antagonists).
-        frames_per_iteration: transitions collected per iteration.
+        num_envs: envs stepped together (students and antagonists of every seed).
+        frames_per_iteration: transitions collected per iteration (every seed's).
         warmup_s: the untimed first iterations (compiles, first resets).
         iterations: timed iterations.
         collect_s, update_s, curriculum_s, iteration_s: seconds per iteration of collection,
             PPO update(s), curriculum update, and all of it.
         collect_steps_per_s: transitions per second of the collection phase.
-        train_steps_per_s: transitions per second of whole iterations (the training rate).
+        train_steps_per_s: transitions per second of whole iterations (the training rate, all seeds together).
         profile: ``cProfile`` top functions by own time (text), or ``None``.
     """
 
     method: str
+    seeds: int
     backend: str
     device: str
     num_envs: int
@@ -102,12 +104,12 @@ def bench_train(overrides: list[str], iterations: int = 5, warmup: int = 2, prof
             if hasattr(backend, "warmup"):
                 backend.warmup()
             for _ in range(warmup):
-                trainer.iterate()
+                trainer.iterate_seeds()
             warmup_s = time.perf_counter() - t0
             profiler = cProfile.Profile() if profile > 0 else None
             if profiler is not None:
                 profiler.enable()
-            rows = [trainer.iterate() for _ in range(iterations)]
+            rows = [trainer.iterate_seeds()[0] for _ in range(iterations)]  # perf/* is the batch's
             if profiler is not None:
                 profiler.disable()
         finally:
@@ -123,7 +125,7 @@ def bench_train(overrides: list[str], iterations: int = 5, warmup: int = 2, prof
 
     frames = trainer.frames_per_batch
     return TrainBenchResult(
-        method=str(cfg.method.name), backend=trainer.base_env.backend, device=str(trainer.base_env.device),
+        method=str(cfg.method.name), seeds=trainer.num_seeds, backend=trainer.base_env.backend, device=str(trainer.base_env.device),
         num_envs=trainer.num_envs, frames_per_iteration=frames, warmup_s=warmup_s, iterations=iterations,
         collect_s=mean("perf/collect_s"), update_s=mean("perf/update_s"), curriculum_s=mean("perf/curriculum_s"),
         iteration_s=mean("perf/iteration_s"), collect_steps_per_s=frames / mean("perf/collect_s"),

@@ -129,7 +129,9 @@ class TrainerConfig:
 
     Attributes:
         iterations: PPO iterations ("training epochs" in the paper).
-        time_budget_s: stop after this much training wall time (s), then the final test; ``None``: no limit.
+        time_budget_s: stop after this much training wall time (s): the run saves its checkpoints and
+            stops unfinished (no final test; ``resume=`` continues it). Schedules follow
+            ``iterations`` only, never wall time. ``None``: no limit.
         frames_per_env: rollout steps per env per iteration (T).
         eval_interval: iterations between validation evaluations; 0: never.
         eval_max_maps: validate on at most this many validation maps (``None``: all).
@@ -195,6 +197,8 @@ class Config:
 
     Attributes:
         seed: seeds the run (weights, curriculum, env).
+        seeds: train these seeds together in one process, as a batch (one run directory each,
+            ``<run_dir>/s<seed>``); ``None``: the one ``seed``.
         run_dir: where the new run goes; it must not exist. ``None``:
             ``<runs_root>/<date>_<time>_<method>_s<seed>``.
         runs_root: parent of default-named run directories (and of ``multirun/`` sweeps).
@@ -204,6 +208,7 @@ class Config:
     """
 
     seed: int = setting(0, ge=0)
+    seeds: tuple[int, ...] | None = setting(None, ge=0)
     run_dir: str | None = None
     runs_root: str = "runs"
     resume: str | None = None
@@ -217,6 +222,8 @@ class Config:
 
     def __post_init__(self):
         check_fields(self)
+        if self.seeds is not None and (not self.seeds or len(set(self.seeds)) != len(self.seeds)):
+            raise SettingError("seeds", list(self.seeds), "must be distinct seeds, at least one")
         if self.compile.cudagraphs:
             from barn_nav.env import default_device
 

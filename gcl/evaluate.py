@@ -232,7 +232,7 @@ def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str 
 
     Args:
         policy: a TorchRL policy (actor module); run under
-            ``ExplorationType.DETERMINISTIC`` (the TanhNormal's mode-like deterministic sample),
+            ``ExplorationType.DETERMINISTIC`` (the squashed Gaussian's ``tanh(loc)`` action),
             or ``ExplorationType.RANDOM`` (sampled actions, as in training) when not ``deterministic``.
         env: an env with ``len(tasks) * episodes_per_map`` envs and ``env.sim``
             (see :func:`gcl.env_factory.make_base_env`); env ``m * episodes_per_map + k`` plays map ``m``.
@@ -241,26 +241,43 @@ def evaluate(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str 
         split, policy_name, tasks_name: labels stored in the result (``tasks_name``: the task
             file the maps came from).
     """
+    return evaluate_seeds(policy, env, tasks, episodes_per_map, split, policy_name, deterministic, tasks_name)[0]
+
+
+def evaluate_seeds(policy, env, tasks: TaskSet, episodes_per_map: int = 1, split: str = "test",
+                   policy_name: str = "student", deterministic: bool = True, tasks_name: str | None = None,
+                   num_seeds: int = 1) -> list[EvalResult]:
+    """:func:`evaluate` of the ``S = num_seeds`` seeds of a seed-stacked ``policy`` (:mod:`gcl.models`), together.
+
+    ``env`` has ``S * len(tasks) * episodes_per_map`` envs, seed-major: seed ``s`` plays every map
+    on envs ``[s * E, (s + 1) * E)``. Returns one result per seed.
+    """
     if len(tasks) == 0:
         raise TaskError(f"split {split!r} has no maps to evaluate on")
     if not np.isfinite(tasks.path_length).all():
         raise TaskError(f"split {split!r}: some maps have no finite path_length (BARN metric needs it)")
-    n = len(tasks) * episodes_per_map
-    if env.batch_size != torch.Size([n]):
-        raise ValueError(f"evaluation env has batch size {list(env.batch_size)}, expected [{n}]")
+    e = len(tasks) * episodes_per_map
+    if env.batch_size != torch.Size([num_seeds * e]):
+        raise ValueError(f"evaluation env has batch size {list(env.batch_size)}, expected [{num_seeds * e}]"
+                         + (f" ({num_seeds} seeds x {e})" if num_seeds > 1 else ""))
     base = getattr(env, "base_env", env)
     grids = torch.as_tensor(tasks.grids).repeat_interleave(episodes_per_map, 0)
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with set_exploration_type(exploration), torch.random.fork_rng(devices=[]):
-        outcomes = run_first_episodes(env, policy, grids, base.sim.max_steps)
-    outcomes["optimal_length"] = torch.as_tensor(tasks.path_length).repeat_interleave(episodes_per_map, 0)
-    summary = summarize(outcomes, base.sim.control_dt)
+        outcomes = run_first_episodes(env, policy, grids.repeat(num_seeds, 1, 1), base.sim.max_steps)
+    optimal = torch.as_tensor(tasks.path_length).repeat_interleave(episodes_per_map, 0)
     names = np.repeat(np.asarray(tasks.names), episodes_per_map).tolist()
-    episodes = {"map": names, **{k: v.tolist() for k, v in outcomes.items()}}
-    by_fill_prob = {}
     fill = np.repeat(np.asarray(tasks.fill_prob, np.float64), episodes_per_map).round(3)
-    if np.isfinite(fill).all():
-        for p in np.unique(fill):
-            rows = torch.as_tensor(fill == p)
-            by_fill_prob[f"{p:g}"] = summarize({k: v[rows] for k, v in outcomes.items()}, base.sim.control_dt)
-    return EvalResult(split, policy_name, episodes_per_map, summary, episodes, by_fill_prob, tasks_name)
+    results = []
+    for s in range(num_seeds):
+        seed_outcomes = {k: v[s * e:(s + 1) * e] for k, v in outcomes.items()}
+        seed_outcomes["optimal_length"] = optimal
+        summary = summarize(seed_outcomes, base.sim.control_dt)
+        episodes = {"map": names, **{k: v.tolist() for k, v in seed_outcomes.items()}}
+        by_fill_prob = {}
+        if np.isfinite(fill).all():
+            for p in np.unique(fill):
+                rows = torch.as_tensor(fill == p)
+                by_fill_prob[f"{p:g}"] = summarize({k: v[rows] for k, v in seed_outcomes.items()}, base.sim.control_dt)
+        results.append(EvalResult(split, policy_name, episodes_per_map, summary, episodes, by_fill_prob, tasks_name))
+    return results

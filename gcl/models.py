@@ -1,37 +1,56 @@
-"""Actor and critic networks of a navigation agent (student or antagonist).
+"""Actor and critic networks of a navigation agent (student or antagonist), for S seeds at once.
 
-Both read the BARN observation keys and scale them by their known physical
-bounds inside the network, so no running statistics exist to save, restore or
-keep in sync between training and evaluation:
+Seeds as a batch dimension. Every layer holds the weights of ``S`` independent networks,
+stacked along a leading seed dimension (``num_seeds``), and one call runs all of them: the
+linear and convolution layers are batched matrix products (``torch.baddbmm``), so ``S``
+networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
+*seed-major*: the leading batch dimension has ``S * k`` rows, rows ``[s * k, (s + 1) * k)``
+belong to seed ``s`` (``[S * N]`` envs, ``[S * N, T]`` collected batches, ``[S, B]``
+minibatches all qualify). With ``S = 1`` these are ordinary networks over any batch.
+Seed ``s``'s initial weights are those of a one-seed network built under that seed's RNG
+(:func:`make_agent_modules` takes one initialiser per seed), so a run of ``S`` seeds starts
+each seed exactly where that seed alone would.
 
-* ``lidar`` ``[*B, 720]`` ranges in metres -> clipped to ``[0, max_range]``,
-  divided by ``max_range``, min-pooled by ``lidar_pool`` beams (the closest
-  return of each group survives), then a small 1D conv stack;
+Both networks read the BARN observation keys and scale them by their known physical bounds
+inside the network (no running statistics to save or keep in sync):
+
+* ``lidar`` ``[*B, 720]`` ranges in metres -> clipped to ``[0, max_range]``, divided by
+  ``max_range``, min-pooled by ``lidar_pool`` beams (the closest return of each group
+  survives), then a stack of stride-2 convolutions;
 * ``goal`` ``[*B, 2]`` (distance m, bearing rad, robot frame) ->
   ``(distance / goal_distance_scale, sin bearing, cos bearing)``;
 * ``velocity`` ``[*B, 2]`` (v m/s, w rad/s) -> divided by the action bound
   ``max(|low|, |high|)`` per channel.
 
-The actor is a :class:`~torchrl.modules.ProbabilisticActor` over a
-:class:`~torchrl.modules.TanhNormal` bounded by the action spec, so sampled and
-deterministic actions always lie inside ``[low, high]``. The critic is a
-:class:`~torchrl.modules.ValueOperator` writing ``state_value`` ``[*B, 1]``.
+The actor is a :class:`~torchrl.modules.ProbabilisticActor` over a :class:`SquashedNormal`
+bounded by the action spec, so sampled and deterministic actions lie inside ``[low, high]``.
+The critic is a :class:`~torchrl.modules.ValueOperator` writing ``state_value`` ``[*B, 1]``.
+Collection samples through :class:`SeededSampler`, which draws each seed's noise from that
+seed's own generator.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import Sequence
 
+import numpy as np
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict import TensorDictBase
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+from torch import distributions as D
 from torch import nn
 from torch.nn import functional as F
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from barn_nav.sim.config import SimConfig, check_fields, setting
 
 #: observation keys the networks read, in argument order
 OBS_KEYS: tuple[str, str, str] = ("lidar", "goal", "velocity")
+
+#: Gauss-Hermite nodes and weights of the entropy's expectation over the pre-squash Gaussian
+_HERMITE_NODES, _HERMITE_WEIGHTS = (torch.as_tensor(a, dtype=torch.float32) for a in np.polynomial.hermite.hermgauss(16))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,115 +79,347 @@ class ModelConfig:
         check_fields(self)
 
 
-class NavEncoder(nn.Module):
-    """Features of one navigation observation: ``(lidar, goal, velocity) -> [*B, out_features]``.
+# ----------------------------------------------------------------- seed layout
+def seed_major(x: torch.Tensor, num_seeds: int, feature_dims: int = 1) -> torch.Tensor:
+    """``[S * k, *rest, *F]`` (seed-major) -> ``[S, k * prod(rest), *F]`` (a view where possible)."""
+    features = x.shape[x.ndim - feature_dims:]
+    if x.shape[0] % num_seeds:
+        raise ValueError(f"a batch of {x.shape[0]} rows is not seed-major over {num_seeds} seeds")
+    return x.reshape(num_seeds, -1, *features)
+
+
+class SeedLinear(nn.Module):
+    """``S`` linear layers: ``[S, n, in] -> [S, n, out]`` in one batched matrix product.
 
     Args:
-        num_beams: lidar beams per scan (720 in BARN).
+        layers: the ``S`` ``nn.Linear`` layers whose initial weights it takes.
+    """
+
+    def __init__(self, layers: Sequence[nn.Linear]):
+        super().__init__()
+        self.weight = nn.Parameter(torch.stack([layer.weight.detach().T for layer in layers]).contiguous())
+        self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]).unsqueeze(1).contiguous())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.weight.shape[-1] == 1:
+            # one output (the critic's value): a row-wise dot product. A batched matrix-vector
+            # product's summation order depends on the batch count on the CPU, and a seed must
+            # compute the same value whichever seeds run beside it
+            return (x * self.weight.transpose(1, 2)).sum(-1, keepdim=True) + self.bias
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class SeedConv1d(nn.Module):
+    """``S`` 1D convolutions over channel-last sequences: ``[S, n, L, C_in] -> [S, n, L_out, C_out]``.
+
+    The sequence is padded, cut into windows (``Tensor.unfold``, a view) and multiplied by the
+    flattened kernels in one batched matrix product per layer.
+
+    Args:
+        layers: the ``S`` ``nn.Conv1d`` layers (same shape, ``groups=1``, ``dilation=1``) whose
+            initial weights, stride and padding it takes.
+    """
+
+    def __init__(self, layers: Sequence[nn.Conv1d]):
+        super().__init__()
+        first = layers[0]
+        self.kernel, self.stride, self.padding = first.kernel_size[0], first.stride[0], first.padding[0]
+        # [C_out, C_in, k] -> [C_in * k, C_out], matching the window layout (C_in, k) below
+        self.weight = nn.Parameter(torch.stack([layer.weight.detach().permute(1, 2, 0).reshape(-1, layer.out_channels)
+                                                for layer in layers]).contiguous())
+        self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]).unsqueeze(1).contiguous())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        s, n = x.shape[:2]
+        x = F.pad(x, (0, 0, self.padding, self.padding))
+        windows = x.unfold(2, self.kernel, self.stride)  # [S, n, L_out, C_in, k]
+        length = windows.shape[2]
+        out = torch.baddbmm(self.bias, windows.reshape(s, n * length, -1), self.weight)
+        return out.reshape(s, n, length, -1)
+
+
+class SeedMLP(nn.Sequential):
+    """``S`` MLPs with tanh between their :class:`SeedLinear` layers: ``[S, n, in] -> [S, n, out]``."""
+
+    def __init__(self, per_seed: Sequence[Sequence[nn.Linear]]):
+        layers: list[nn.Module] = []
+        for depth, stacked in enumerate(zip(*per_seed)):
+            if depth:
+                layers.append(nn.Tanh())
+            layers.append(SeedLinear(stacked))
+        super().__init__(*layers)
+
+
+# ------------------------------------------------------------------- networks
+class NavEncoder(nn.Module):
+    """Features of ``S`` seeds' observations: ``(lidar, goal, velocity) [S, n, .] -> [S, n, out_features]``.
+
+    Args:
+        convs: per seed, its ``nn.Conv1d`` layers (initial weights).
         velocity_scale: ``[2]`` divisor of ``(v, w)`` (the action bounds).
         cfg: network sizes and input scales.
     """
 
-    def __init__(self, num_beams: int, velocity_scale: torch.Tensor, cfg: ModelConfig):
+    def __init__(self, convs: Sequence[Sequence[nn.Conv1d]], velocity_scale: torch.Tensor, num_beams: int,
+                 cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
         self.register_buffer("velocity_scale", torch.as_tensor(velocity_scale, dtype=torch.float32))
-        layers: list[nn.Module] = []
-        in_ch, length = 1, num_beams // cfg.lidar_pool
-        pad = cfg.conv_kernel // 2
-        for out_ch in cfg.conv_channels:
-            layers += [nn.Conv1d(in_ch, out_ch, cfg.conv_kernel, stride=2, padding=pad), nn.ReLU()]
-            in_ch, length = out_ch, (length + 2 * pad - cfg.conv_kernel) // 2 + 1
-        self.conv = nn.Sequential(*layers, nn.Flatten())
-        self.out_features = in_ch * length + 3 + 2
+        self.convs = nn.ModuleList(SeedConv1d(stacked) for stacked in zip(*convs))
+        self.out_features = conv_output_size(num_beams, cfg) + 3 + 2
 
     def forward(self, lidar: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
-        batch = lidar.shape[:-1]
-        scan = lidar.reshape(-1, 1, lidar.shape[-1]).clamp(0.0, self.cfg.lidar_max_range)
-        scan = scan / self.cfg.lidar_max_range
-        scan = -F.max_pool1d(-scan, self.cfg.lidar_pool)  # min-pool: keep the nearest return
-        scan_features = self.conv(scan).reshape(*batch, -1)
+        s, n = lidar.shape[:2]
+        scan = lidar.clamp(0.0, self.cfg.lidar_max_range) / self.cfg.lidar_max_range
+        scan = -F.max_pool1d(-scan.reshape(s * n, 1, -1), self.cfg.lidar_pool)  # min-pool: keep the nearest return
+        x = scan.reshape(s, n, -1, 1)
+        for conv in self.convs:
+            x = torch.relu(conv(x))
         distance, bearing = goal[..., :1], goal[..., 1:2]
         goal_features = torch.cat(
             [distance / self.cfg.goal_distance_scale, torch.sin(bearing), torch.cos(bearing)], -1
         )
-        return torch.cat([scan_features, goal_features, velocity / self.velocity_scale], -1)
+        return torch.cat([x.reshape(s, n, -1), goal_features, velocity / self.velocity_scale], -1)
 
 
-class _ActorNet(nn.Module):
-    """Encoder + MLP -> ``(loc [*B, A], scale [*B, A])`` of the pre-tanh Gaussian."""
+def conv_output_size(num_beams: int, cfg: ModelConfig) -> int:
+    """Features out of the conv stack: channels x length after the pooling and stride-2 layers."""
+    length, pad = num_beams // cfg.lidar_pool, cfg.conv_kernel // 2
+    for _ in cfg.conv_channels:
+        length = (length + 2 * pad - cfg.conv_kernel) // 2 + 1
+    return cfg.conv_channels[-1] * length
 
-    def __init__(self, encoder: NavEncoder, action_dim: int, cfg: ModelConfig):
+
+class _SeedNet(nn.Module):
+    """Encoder + MLP head over seed-major observations ``[S * k, *rest, .] -> [S * k, *rest, out]``."""
+
+    def __init__(self, encoder: NavEncoder, head: SeedMLP, num_seeds: int):
         super().__init__()
-        self.encoder = encoder
-        self.head = MLP(
-            in_features=encoder.out_features, out_features=2 * action_dim,
-            num_cells=list(cfg.hidden), activation_class=nn.Tanh,
-        )
-        last = self.head[-1]
-        nn.init.orthogonal_(last.weight, gain=0.01)
-        nn.init.zeros_(last.bias)
-        # biased_softplus_1.0 maps a zero output to scale 1.0; shift it to the configured init
-        with torch.no_grad():
-            target = torch.tensor(cfg.init_log_std).exp()
-            last.bias[action_dim:] = torch.log(torch.expm1(target)) - torch.log(torch.expm1(torch.tensor(1.0)))
+        self.encoder, self.head, self.num_seeds = encoder, head, num_seeds
+
+    def features(self, lidar, goal, velocity) -> torch.Tensor:
+        s = self.num_seeds
+        out = self.head(self.encoder(seed_major(lidar, s), seed_major(goal, s), seed_major(velocity, s)))
+        return out.reshape(*lidar.shape[:-1], -1)
+
+
+class _ActorNet(_SeedNet):
+    """-> ``(loc [*B, A], scale [*B, A])`` of the pre-squash Gaussian."""
+
+    def __init__(self, encoder, head, num_seeds):
+        super().__init__(encoder, head, num_seeds)
         self.split = NormalParamExtractor(scale_mapping="biased_softplus_1.0")
 
     def forward(self, lidar, goal, velocity):
-        return self.split(self.head(self.encoder(lidar, goal, velocity)))
+        return self.split(self.features(lidar, goal, velocity))
 
 
-class _CriticNet(nn.Module):
-    """Encoder + MLP -> ``state_value [*B, 1]``."""
-
-    def __init__(self, encoder: NavEncoder, cfg: ModelConfig):
-        super().__init__()
-        self.encoder = encoder
-        self.head = MLP(
-            in_features=encoder.out_features, out_features=1,
-            num_cells=list(cfg.hidden), activation_class=nn.Tanh,
-        )
+class _CriticNet(_SeedNet):
+    """-> ``state_value [*B, 1]``."""
 
     def forward(self, lidar, goal, velocity):
-        return self.head(self.encoder(lidar, goal, velocity))
+        return self.features(lidar, goal, velocity)
 
 
-def make_agent_modules(cfg, env_specs) -> tuple[ProbabilisticActor, ValueOperator]:
-    """Build a fresh ``(actor, critic)`` pair for an environment.
+def _seed_layers(cfg: ModelConfig, num_beams: int, out_features: int) -> tuple[list[nn.Conv1d], list[nn.Linear]]:
+    """One seed's freshly initialised conv and linear layers (PyTorch's default init, global RNG)."""
+    convs, in_ch = [], 1
+    for out_ch in cfg.conv_channels:
+        convs.append(nn.Conv1d(in_ch, out_ch, cfg.conv_kernel, stride=2, padding=cfg.conv_kernel // 2))
+        in_ch = out_ch
+    widths = [conv_output_size(num_beams, cfg) + 5, *cfg.hidden, out_features]
+    return convs, [nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:])]
+
+
+# --------------------------------------------------------------- distribution
+class SquashedNormal(D.Distribution):
+    """A diagonal Gaussian squashed into a box: ``a = mid + half * tanh(u)``, ``u ~ N(loc, scale)``.
+
+    The distribution of TorchRL's ``TanhNormal`` with ``low``/``high`` bounds, written so that it
+    reads nothing on the host: building it checks no values, and its entropy has no random draw.
+
+    Args:
+        loc, scale: ``[*B, A]`` parameters of the pre-squash Gaussian.
+        low, high: ``[A]`` action bounds (``high > low``, checked once where the actor is built).
+
+    ``log_prob`` inverts the squash with the pre-image clamped just inside ``(-1, 1)`` (as
+    TorchRL's safe tanh does); ``entropy`` is the Gaussian's entropy plus the expected log-Jacobian
+    of the squash, the expectation by 16-node Gauss-Hermite quadrature (deterministic, so a seed's
+    loss never depends on another seed's draws).
+    """
+
+    arg_constraints: dict = {}
+    has_rsample = True
+
+    def __init__(self, loc: torch.Tensor, scale: torch.Tensor, low: torch.Tensor, high: torch.Tensor):
+        self.loc, self.scale = loc, scale
+        self.mid, self.half = (high + low) / 2, (high - low) / 2
+        super().__init__(batch_shape=loc.shape[:-1], event_shape=loc.shape[-1:], validate_args=False)
+
+    def squash(self, u: torch.Tensor) -> torch.Tensor:
+        return self.mid + self.half * torch.tanh(u)
+
+    @staticmethod
+    def _log_tanh_slope(u: torch.Tensor) -> torch.Tensor:
+        """``log(1 - tanh(u)^2)``, stable for large ``|u|``."""
+        return 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+
+    def _log_abs_det(self, u: torch.Tensor) -> torch.Tensor:
+        """``log |da/du|`` per dimension: ``log half + log(1 - tanh(u)^2)``."""
+        return torch.log(self.half) + self._log_tanh_slope(u)
+
+    def rsample_from(self, noise: torch.Tensor) -> torch.Tensor:
+        """The action of standard normal ``noise`` ``[*B, A]`` (reparameterised)."""
+        return self.squash(self.loc + self.scale * noise)
+
+    def rsample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        shape = self._extended_shape(sample_shape)
+        return self.rsample_from(torch.randn(shape, dtype=self.loc.dtype, device=self.loc.device))
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        unit = ((value - self.mid) / self.half).clamp(-1.0 + 1e-6, 1.0 - 1e-6)
+        u = torch.atanh(unit)
+        z = (u - self.loc) / self.scale
+        normal = -0.5 * z.square() - torch.log(self.scale) - 0.5 * math.log(2 * math.pi)
+        return (normal - self._log_abs_det(u)).sum(-1)
+
+    def entropy(self) -> torch.Tensor:
+        nodes = _HERMITE_NODES.to(self.loc.device, self.loc.dtype)
+        weights = _HERMITE_WEIGHTS.to(self.loc.device, self.loc.dtype) / math.sqrt(math.pi)
+        u = self.loc.unsqueeze(-1) + math.sqrt(2.0) * self.scale.unsqueeze(-1) * nodes  # [*B, A, Q]
+        jacobian = torch.log(self.half) + (self._log_tanh_slope(u) * weights).sum(-1)
+        gaussian = 0.5 * math.log(2 * math.pi * math.e) + torch.log(self.scale)
+        return (gaussian + jacobian).sum(-1)
+
+    @property
+    def deterministic_sample(self) -> torch.Tensor:
+        return self.squash(self.loc)
+
+    @property
+    def mode(self) -> torch.Tensor:
+        return self.deterministic_sample
+
+
+class SeededSampler(TensorDictModuleBase):
+    """Sampled actions of a seed-major batch, each seed's noise from its own generator.
+
+    Runs the actor's network (or ``params``, the same network compiled or CUDA-graphed), builds
+    its distribution and writes ``loc``, ``scale``, ``action`` and ``action_log_prob``, as the
+    actor does under ``ExplorationType.RANDOM``; the noise of rows ``[s * k, (s + 1) * k)``
+    comes from ``generators[s]``, so a seed's actions do not depend on which seeds run beside it.
+
+    Args:
+        actor: the (seed-stacked) actor of :func:`make_agent_modules`.
+        generators: one ``torch.Generator`` per seed, on the actor's device.
+        params: the module writing ``loc`` and ``scale`` (default: the actor's own, ``actor.module[0]``).
+    """
+
+    def __init__(self, actor: ProbabilisticActor, generators: Sequence[torch.Generator], params=None):
+        super().__init__()
+        self.actor, self.generators = actor, list(generators)
+        self.params = actor.module[0] if params is None else params
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = ["loc", "scale", "action", "action_log_prob"]
+
+    def noise(self, shape: torch.Size, device) -> torch.Tensor:
+        """Standard normal ``shape`` (seed-major leading dim), seed ``s``'s block from ``generators[s]``."""
+        per_seed = (shape[0] // len(self.generators), *shape[1:])
+        return torch.cat([torch.randn(per_seed, generator=g, device=device) for g in self.generators])
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self.params(tensordict)
+        # copies: a CUDA graph's outputs are overwritten by its next replay
+        tensordict.set("loc", out.get("loc").clone()).set("scale", out.get("scale").clone())
+        dist = self.actor.module[-1].get_dist(tensordict)
+        action = dist.rsample_from(self.noise(dist.loc.shape, dist.loc.device))
+        return tensordict.set("action", action).set("action_log_prob", dist.log_prob(action))
+
+
+# -------------------------------------------------------------------- factory
+def per_env_spec(action_spec):
+    """The spec of one env's action ``[A]`` (the env batch dims dropped)."""
+    while len(action_spec.shape) > 1:
+        action_spec = action_spec[0]
+    return action_spec
+
+
+def action_bounds(env_specs) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(low [A], high [A])`` of a bounded action spec (its env batch dims dropped)."""
+    action_spec = per_env_spec(env_specs.action_spec)
+    low, high = action_spec.space.low, action_spec.space.high
+    if not bool((high > low).all()):
+        raise ValueError(f"the action spec needs high > low, got low {low.tolist()} and high {high.tolist()}")
+    return low, high
+
+
+def make_agent_modules(cfg, env_specs, initialisers: Sequence | None = None) -> tuple[ProbabilisticActor, ValueOperator]:
+    """Build a fresh ``(actor, critic)`` pair, the networks of ``S`` seeds stacked.
 
     Args:
         cfg: a :class:`ModelConfig`, or a config node of its fields (a saved run's ``model``,
             built through :func:`gcl.config.build`).
-        env_specs: the environment (anything with ``observation_spec`` and
-            ``action_spec``, e.g. a TorchRL env). ``action_spec`` must be bounded
-            (its ``low``/``high`` become the TanhNormal bounds and the velocity scale).
+        env_specs: the environment (anything with ``observation_spec`` and a bounded
+            ``action_spec``, e.g. a TorchRL env): its ``low``/``high`` bound the actions and
+            scale the velocity input.
+        initialisers: one context manager factory per seed (``S = len(initialisers)``), under which
+            that seed's initial weights are drawn (e.g. the seed's global RNG state, see
+            :class:`gcl.trainer.SeedRNG`); ``None``: one seed, from the current global RNG.
 
     Returns:
-        ``actor`` writing ``loc``, ``scale``, ``action`` and ``action_log_prob``;
-        ``critic`` writing ``state_value``, both on the env's device. The two share no
-        parameters. The antagonist is built by a second call (independent initial weights).
+        ``actor`` writing ``loc``, ``scale``, ``action`` and ``action_log_prob``; ``critic``
+        writing ``state_value``, both on the env's device and over seed-major batches (see the
+        module docstring). The two share no parameters; per seed, the actor's layers are drawn
+        before the critic's.
     """
+    import contextlib
+
     if not isinstance(cfg, ModelConfig):
         from gcl.config import build
 
         cfg = build(ModelConfig, cfg, "model.")
-    action_spec = env_specs.action_spec
-    while len(action_spec.shape) > 1:  # drop the env batch dims: one per-env spec [A]
-        action_spec = action_spec[0]
-    low, high = action_spec.space.low, action_spec.space.high
+    initialisers = [contextlib.nullcontext] if initialisers is None else list(initialisers)
+    device = getattr(env_specs, "device", None)  # the networks live where the env's data does
+    low, high = action_bounds(env_specs)
+    device = device or low.device
+    low, high = low.to(device), high.to(device)
     action_dim = int(low.shape[-1])
     velocity_scale = torch.maximum(low.abs(), high.abs()).to(torch.float32)
     num_beams = int(env_specs.observation_spec["lidar"].shape[-1])
 
-    actor_net = _ActorNet(NavEncoder(num_beams, velocity_scale, cfg), action_dim, cfg)
+    actor_layers, critic_layers = [], []
+    for initialiser in initialisers:
+        with initialiser():
+            convs, linears = _seed_layers(cfg, num_beams, 2 * action_dim)
+            last = linears[-1]
+            nn.init.orthogonal_(last.weight, gain=0.01)
+            nn.init.zeros_(last.bias)
+            # biased_softplus_1.0 maps a zero output to scale 1.0; shift it to the configured init
+            with torch.no_grad():
+                target = torch.tensor(cfg.init_log_std).exp()
+                last.bias[action_dim:] = torch.log(torch.expm1(target)) - torch.log(torch.expm1(torch.tensor(1.0)))
+            actor_layers.append((convs, linears))
+            critic_layers.append(_seed_layers(cfg, num_beams, 1))
+    num_seeds = len(initialisers)
+
+    def net(cls, layers):
+        encoder = NavEncoder([c for c, _ in layers], velocity_scale, num_beams, cfg)
+        return cls(encoder, SeedMLP([lin for _, lin in layers]), num_seeds)
+
     actor = ProbabilisticActor(
-        TensorDictModule(actor_net, in_keys=list(OBS_KEYS), out_keys=["loc", "scale"]),
+        TensorDictModule(net(_ActorNet, actor_layers), in_keys=list(OBS_KEYS), out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
-        spec=action_spec,
-        distribution_class=TanhNormal,
+        spec=per_env_spec(env_specs.action_spec),
+        distribution_class=SquashedNormal,
         distribution_kwargs={"low": low, "high": high},
         return_log_prob=True,
     )
-    critic = ValueOperator(_CriticNet(NavEncoder(num_beams, velocity_scale, cfg), cfg), in_keys=list(OBS_KEYS))
-    device = getattr(env_specs, "device", None) or low.device  # the networks live where the env's data does
+    critic = ValueOperator(net(_CriticNet, critic_layers), in_keys=list(OBS_KEYS))
     return actor.to(device), critic.to(device)
+
+
+def num_seeds_of(module: nn.Module) -> int:
+    """``S`` of a module built by :func:`make_agent_modules` (1 for any other module)."""
+    for sub in module.modules():
+        if isinstance(sub, _SeedNet):
+            return sub.num_seeds
+    return 1

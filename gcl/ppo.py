@@ -1,4 +1,4 @@
-"""PPO learner: TorchRL's ClipPPOLoss + GAE + Adam over shuffled minibatch epochs.
+"""PPO learner: TorchRL's ClipPPOLoss + GAE + Adam over shuffled minibatch epochs, for S seeds at once.
 
 :class:`PPOAgent` owns an actor/critic pair and updates it from one collected
 batch at a time, in the manner of TorchRL's ``sota-implementations/ppo``:
@@ -7,7 +7,20 @@ loss reads are flattened and shuffled in one gather, the shuffled batch is cut
 into contiguous minibatches, and each minibatch takes one clipped-gradient Adam
 step on ``loss_objective + loss_critic + loss_entropy``.
 
-The same class trains the student, the antagonist and (with its own config)
+Seeds. The networks may hold ``S`` seeds' weights stacked (:mod:`gcl.models`); the agent then
+trains ``S`` independent learners in one pass. A collected batch is seed-major (``[S * N, T]``),
+each seed's transitions are shuffled by its own generator, and a minibatch is ``[S, B]``: ``B``
+transitions of every seed. The loss is the sum over seeds of each seed's mean loss (so each
+seed's gradient is its own loss's), advantages are standardised per seed, the gradient is
+clipped per seed, and Adam is elementwise with one learning rate for all: seed ``s`` takes the
+steps it would take alone. A non-finite step of any seed puts every seed back to the start of
+the update and raises, naming the seeds.
+
+The minibatch step (loss, backward, clip, Adam) is one function, which ``compile`` hands to
+``torch.compile`` and ``cudagraphs`` replays as a CUDA graph (tensordict's ``CudaGraphModule``,
+with a capturable Adam), as the sota-implementations do.
+
+The same class trains the student, the antagonist and (with its own config, one seed)
 the GCL teacher.
 """
 
@@ -16,10 +29,11 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from torch import nn
+from tensordict.nn import CudaGraphModule
 from torchrl import compile_with_warmup
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -73,29 +87,66 @@ class PPOConfig:
         check_fields(self)
 
 
+class SeedwiseClipPPOLoss(ClipPPOLoss):
+    """TorchRL's ``ClipPPOLoss`` that also keeps, for the last call, each sample's log importance weight,
+    approximate KL and entropy, so that the diagnostics can be averaged per seed (the loss's own
+    ``clip_fraction``, ``kl_approx`` and ``entropy`` are means over the whole minibatch)."""
+
+    def _log_weight(self, tensordict, adv_shape):
+        log_weight, dist, kl_approx, log_is_weight = super()._log_weight(tensordict, adv_shape)
+        self.sample_log_weight, self.sample_kl = log_weight.detach(), kl_approx.detach()
+        return log_weight, dist, kl_approx, log_is_weight
+
+    def _get_entropy(self, dist, adv_shape):
+        entropy = super()._get_entropy(dist, adv_shape)
+        self.sample_entropy = entropy.detach()
+        return entropy
+
+
+def clip_grad_norm_per_seed(params: Sequence[torch.Tensor], max_norm: float, num_seeds: int) -> torch.Tensor:
+    """``torch.nn.utils.clip_grad_norm_`` for each seed of seed-stacked ``params`` (leading dim ``S``).
+
+    Seed ``s``'s gradients (``p.grad[s]`` for every ``p``) are scaled by
+    ``min(1, max_norm / (norm_s + 1e-6))``. Returns the norms before clipping, ``[S]``.
+    """
+    grads = [p.grad for p in params if p.grad is not None]
+    squares = torch.stack([g.reshape(num_seeds, -1).float().square().sum(1) for g in grads]).sum(0)
+    norm = squares.sqrt()
+    coef = (max_norm / (norm + 1e-6)).clamp(max=1.0)
+    for g in grads:
+        g.mul_(coef.reshape(num_seeds, *[1] * (g.ndim - 1)).to(g.dtype))
+    return norm
+
+
 class PPOAgent:
-    """An actor-critic pair and the machinery that trains it with PPO.
+    """An actor-critic pair (one seed, or ``S`` seeds stacked) and the machinery that trains it with PPO.
 
     Args:
         actor: a probabilistic actor writing ``action`` and ``action_log_prob``
             (e.g. from :func:`gcl.models.make_agent_modules`).
         critic: a value operator writing ``state_value``.
         cfg: the PPO hyperparameters.
-        seed: seed of the minibatch shuffling generator (saved in :meth:`state_dict`).
+        seeds: one minibatch-shuffling seed per seed of the networks (``S = len(seeds)``; the
+            networks' leading parameter dimension must be ``S`` when ``S > 1``).
         name: a label used in error messages (``student``, ``antagonist``, ``teacher``).
-        compile: ``None`` (eager), or keyword arguments of :func:`torch.compile` (e.g.
-            ``{"mode": "reduce-overhead"}``) for the minibatch loss; its backward is then the
-            compiled one too. The first minibatch runs eagerly (TorchRL's ``compile_with_warmup``).
+        compile: ``None`` (eager), or keyword arguments of :func:`torch.compile` for the minibatch
+            step (forward, backward, clip, Adam). The first step runs eagerly (TorchRL's
+            ``compile_with_warmup``).
+        cudagraphs: replay the minibatch step as a CUDA graph (CUDA only; Adam is then capturable,
+            its learning rate a device tensor).
     """
 
-    def __init__(self, actor, critic, cfg: PPOConfig = PPOConfig(), seed: int = 0, name: str = "agent", compile=None):
+    def __init__(self, actor, critic, cfg: PPOConfig = PPOConfig(), seeds: Sequence[int] = (0,), name: str = "agent",
+                 compile=None, cudagraphs: bool = False):
         self.cfg = cfg
         self.name = name
+        self.seeds = [int(s) for s in seeds]
+        self.num_seeds = len(self.seeds)
         self.actor, self.critic = actor, critic
         self.advantage = GAE(
             gamma=self.cfg.gamma, lmbda=self.cfg.gae_lambda, value_network=critic, average_gae=False
         )
-        self.loss = ClipPPOLoss(
+        self.loss = SeedwiseClipPPOLoss(
             actor, critic,
             clip_epsilon=self.cfg.clip_epsilon,
             entropy_bonus=self.cfg.entropy_coeff > 0,
@@ -103,7 +154,10 @@ class PPOAgent:
             critic_coeff=self.cfg.critic_coeff,
             loss_critic_type=self.cfg.loss_critic_type,
             normalize_advantage=self.cfg.normalize_advantage,
+            normalize_advantage_exclude_dims=(0,),  # per seed: a minibatch is [S, B]
+            reduction="none",
         )
+        self._log_clip = (math.log1p(-self.cfg.clip_epsilon), math.log1p(self.cfg.clip_epsilon))
         # what a minibatch carries: the keys the loss reads at the current step, plus the advantage
         # and value target GAE writes (so ClipPPOLoss never re-estimates them, and the next
         # observations and episode statistics are not gathered)
@@ -111,15 +165,23 @@ class PPOAgent:
         self.minibatch_keys = list(dict.fromkeys(
             [key for key in self.loss.in_keys if not (isinstance(key, tuple) and key[0] == "next")]
             + [keys.advantage, keys.value_target]))
+        self.params = list(self.loss.parameters())
+        device = self.params[0].device
+        cudagraphs = bool(cudagraphs) and device.type == "cuda"
         # on CUDA, Adam's fused kernel updates every parameter in one launch per step
-        on_cuda = all(p.is_cuda for p in self.loss.parameters())
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=self.cfg.lr, eps=1e-5, fused=on_cuda or None)
-        self._shuffle = torch.Generator()
-        self._shuffle.manual_seed(int(seed))
+        lr = torch.tensor(self.cfg.lr, device=device) if cudagraphs else self.cfg.lr
+        self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=1e-5, fused=device.type == "cuda" or None,
+                                          capturable=cudagraphs)
+        self._shuffle = [torch.Generator().manual_seed(s) for s in self.seeds]
         self.updates = 0
-        self._minibatch_loss = self._loss_of
+        self.scalar_names = [*(k for k in LOSS_KEYS if k != "loss_entropy" or self.loss.entropy_bonus),
+                             *(k for k in EXTRA_KEYS if k != "entropy" or self.loss.entropy_bonus), "grad_norm"]
+        self._minibatch_step = self._step
         if compile is not None:
-            self._minibatch_loss = compile_with_warmup(self._loss_of, warmup=1, **compile)
+            self._minibatch_step = compile_with_warmup(self._minibatch_step, warmup=1, **compile)
+        if cudagraphs:
+            self._minibatch_step = CudaGraphModule(self._minibatch_step, in_keys=[], out_keys=[], warmup=2,
+                                                   device=device)
 
     # ------------------------------------------------------------------ train
     def set_progress(self, fraction: float) -> None:
@@ -127,93 +189,122 @@ class PPOAgent:
         if self.cfg.anneal_lr:
             lr = self.cfg.lr * max(0.0, 1.0 - float(fraction))
             for group in self.optimizer.param_groups:
-                group["lr"] = lr
+                if isinstance(group["lr"], torch.Tensor):
+                    group["lr"].fill_(lr)
+                else:
+                    group["lr"] = lr
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """Run ``epochs`` PPO epochs on one collected batch and return mean training scalars.
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """Run ``epochs`` PPO epochs on one collected batch; per seed, the mean training scalars.
 
         Args:
-            batch: a collector batch ``[N, T]`` (env x time, time last) holding the
-                observation keys, ``action``, ``action_log_prob``, and ``next`` with
+            batch: a collected batch ``[S * N, T]`` (seed-major env x time, time last) holding
+                the observation keys, ``action``, ``action_log_prob``, and ``next`` with
                 ``reward``, ``done``, ``terminated`` and the next observation.
 
         Returns:
-            ``loss_objective``, ``loss_critic``, ``loss_entropy``, ``entropy``,
-            ``clip_fraction``, ``kl_approx``, ``grad_norm``, ``advantage_std``,
-            ``value_mean``, ``lr`` (means over every minibatch step).
+            One dict per seed: ``loss_objective``, ``loss_critic``, ``loss_entropy``, ``entropy``,
+            ``clip_fraction``, ``kl_approx``, ``grad_norm`` (means over the minibatch steps),
+            ``advantage_std``, ``value_mean`` and ``lr``.
 
         Raises:
-            TrainingDiverged: a loss or gradient norm is NaN/inf. The weights and the
-                optimiser state are put back to what they were before this update.
+            TrainingDiverged: a loss or gradient norm of some seed is NaN/inf. Every seed's
+                weights and optimiser state are put back to what they were before this update.
 
         The loop queues its minibatch steps without waiting for the device (finiteness is
         checked once per epoch, the scalars are read once per update), so on a GPU the
         Python side runs ahead of the kernels.
         """
-        numel = batch.numel()
-        mb = min(self.cfg.minibatch_size, numel)
-        num_mb = max(1, numel // mb)
-        params = list(self.loss.parameters())
-        before = self._snapshot(params)
-        rows: list[torch.Tensor] = []  # per step: the loss terms, then the other scalars (on device)
+        s = self.num_seeds
+        per_seed = batch.numel() // s
+        mb = min(self.cfg.minibatch_size, per_seed)
+        num_mb = max(1, per_seed // mb)
+        before = self._snapshot()
+        rows: list[torch.Tensor] = []  # per step: [S, k] scalars (on device)
+        offsets = (torch.arange(s) * per_seed)[:, None]
         for epoch in range(self.cfg.epochs):
             with torch.no_grad():
                 self.advantage(batch)
-            # one shuffling gather per epoch; the minibatches are then contiguous slices (views)
-            order = torch.randperm(numel, generator=self._shuffle).to(batch.device)
-            shuffled = batch.select(*self.minibatch_keys, strict=False).reshape(-1)[order]
+            # one shuffling gather per epoch, each seed's order from its own generator; minibatch i
+            # is then the contiguous [S, mb] block i of the gathered batch (a view)
+            order = torch.stack([torch.randperm(per_seed, generator=g) for g in self._shuffle]) + offsets
+            order = order[:, : num_mb * mb].reshape(s, num_mb, mb).transpose(0, 1).reshape(-1).to(batch.device)
+            flat = batch.select(*self.minibatch_keys, strict=False).reshape(-1)
+            shuffled = flat[order].reshape(num_mb, s, mb)
             for i in range(num_mb):
-                out = self._minibatch_loss(shuffled[i * mb : (i + 1) * mb])
-                self.optimizer.zero_grad(set_to_none=True)
-                out["loss"].backward()
-                grad_norm = nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)
-                self.optimizer.step()
-                rows.append(torch.cat([out["scalars"], grad_norm.detach().float().reshape(1)]))
+                rows.append(self._minibatch_step(shuffled[i]).clone())
             # one host sync per epoch: a non-finite step restores the weights and optimiser
             # state of before this update and raises, so no step of it is kept
-            steps = torch.stack(rows)
-            if not bool(torch.isfinite(steps).all()):
-                self._restore_snapshot(params, before)
-                raise TrainingDiverged(self._divergence_message(steps, out, num_mb))
+            steps = torch.stack(rows)  # [steps, S, k]
+            finite = torch.isfinite(steps).all(-1).all(0)
+            if not bool(finite.all()):
+                self._restore(before)
+                raise TrainingDiverged(self._divergence_message(steps, finite, num_mb))
         self.updates += 1
-        names = [key for key in (*LOSS_KEYS, *EXTRA_KEYS) if key in out.keys()]
-        names += ["grad_norm", "advantage_std", "value_mean"]
-        summary = torch.cat([steps.mean(0), batch["advantage"].std(correction=0).reshape(1).float(),
-                             batch["state_value"].mean().reshape(1).float()])
-        result = dict(zip(names, summary.tolist()))
-        result["lr"] = float(self.optimizer.param_groups[0]["lr"])
-        if not all(math.isfinite(v) for v in result.values()):
+        advantage = batch["advantage"].reshape(s, -1).float()
+        value = batch["state_value"].reshape(s, -1).float()
+        summary = torch.cat([steps.mean(0), advantage.std(1, correction=0)[:, None], value.mean(1)[:, None]], 1)
+        lr = float(self.optimizer.param_groups[0]["lr"])
+        results = []
+        for seed, values in zip(self.seeds, summary.tolist()):
+            result = dict(zip([*self.scalar_names, "advantage_std", "value_mean"], values))
+            result["lr"] = lr
             bad = [k for k, v in result.items() if not math.isfinite(v)]
-            raise TrainingDiverged(f"{self.name}: non-finite training scalars {', '.join(bad)} at update {self.updates}")
-        return result
+            if bad:
+                raise TrainingDiverged(f"{self.name}: non-finite training scalars {', '.join(bad)} "
+                                       f"at update {self.updates} (seed {seed})")
+            results.append(result)
+        return results
 
-    def _loss_of(self, minibatch: TensorDictBase) -> TensorDictBase:
-        """ClipPPOLoss's output on one minibatch, plus ``loss`` (the sum of its :data:`LOSS_KEYS`)
-        and ``scalars`` ``[k]`` (detached: the loss terms, then the :data:`EXTRA_KEYS` present)."""
+    def _step(self, minibatch: TensorDictBase) -> torch.Tensor:
+        """One Adam step on a minibatch ``[S, B]``; returns ``[S, k]``: the :attr:`scalar_names` per seed."""
+        s = self.num_seeds
+        self.optimizer.zero_grad(set_to_none=True)
         out = self.loss(minibatch)
-        terms = [out[key] for key in LOSS_KEYS if key in out.keys()]
-        extra = [out[key] for key in EXTRA_KEYS if key in out.keys()]
-        out.set("loss", sum(terms))
-        return out.set("scalars", torch.stack([t.detach().float().reshape(()) for t in (*terms, *extra)]))
+        terms = [out[key].reshape(s, -1).mean(1) for key in LOSS_KEYS if key in out.keys()]  # [S] each
+        torch.stack(terms).sum().backward()
+        grad_norm = clip_grad_norm_per_seed(self.params, self.cfg.max_grad_norm, s)
+        self.optimizer.step()
+        lw = self.loss.sample_log_weight.reshape(s, -1)
+        extra = {"clip_fraction": ((lw < self._log_clip[0]) | (lw > self._log_clip[1])).float().mean(1),
+                 "kl_approx": self.loss.sample_kl.reshape(s, -1).float().mean(1)}
+        if self.loss.entropy_bonus:
+            extra["entropy"] = self.loss.sample_entropy.reshape(s, -1).float().mean(1)
+        columns = [t.detach().float() for t in terms] + [extra[k] for k in EXTRA_KEYS if k in extra] + [grad_norm]
+        return torch.stack(columns, 1)
 
-    def _snapshot(self, params: list[torch.Tensor]) -> tuple[list[torch.Tensor], dict]:
-        """Copies of the parameters and of the optimiser state (device tensors, no host sync)."""
-        return [p.detach().clone() for p in params], copy.deepcopy(self.optimizer.state_dict())
+    def _state_tensors(self) -> list[torch.Tensor]:
+        """The tensors an update changes: parameters and Adam's state (in a fixed order)."""
+        tensors = [p.data for p in self.params]
+        for p in self.params:
+            tensors += [v for v in self.optimizer.state.get(p, {}).values() if isinstance(v, torch.Tensor)]
+        return tensors
 
-    def _restore_snapshot(self, params: list[torch.Tensor], snapshot) -> None:
-        weights, optimizer = snapshot
+    def _snapshot(self) -> list[torch.Tensor]:
+        """Copies of :meth:`_state_tensors` (device tensors, no host sync)."""
+        return [t.detach().clone() for t in self._state_tensors()]
+
+    def _restore(self, snapshot: list[torch.Tensor]) -> None:
+        """Put a :meth:`_snapshot` back in place (the same tensors: a captured CUDA graph stays valid).
+
+        An Adam state made by this update's first step (none in the snapshot) is zeroed."""
+        current = self._state_tensors()
         with torch.no_grad():
-            for p, w in zip(params, weights):
-                p.copy_(w)
-        self.optimizer.load_state_dict(optimizer)
+            for i, t in enumerate(current):
+                t.copy_(snapshot[i]) if i < len(snapshot) else t.zero_()
 
-    def _divergence_message(self, steps: torch.Tensor, out, num_mb: int) -> str:
-        """Where and how the first non-finite step of this update failed (``steps [S, k]``)."""
-        losses = [key for key in LOSS_KEYS if key in out.keys()]
-        first = int((~torch.isfinite(steps)).any(1).nonzero()[0, 0])
+    def _divergence_message(self, steps: torch.Tensor, finite: torch.Tensor, num_mb: int) -> str:
+        """Where and how the first non-finite step of this update failed (``steps [n, S, k]``)."""
+        bad_seeds = [self.seeds[i] for i in (~finite).nonzero().flatten().tolist()]
+        seed = (~finite).nonzero()[0, 0]
+        column = steps[:, seed]
+        first = int((~torch.isfinite(column)).any(1).nonzero()[0, 0])
         epoch, minibatch = divmod(first, num_mb)
-        values = steps[first].tolist()
+        values = column[first].tolist()
         where = f"at update {self.updates}, epoch {epoch}, minibatch {minibatch}"
+        if self.num_seeds > 1:
+            where += f" (seed {', '.join(map(str, bad_seeds))})"
+        losses = [k for k in self.scalar_names if k.startswith("loss_")]
         loss = sum(values[: len(losses)])
         if not math.isfinite(loss):
             terms = ", ".join(f"{k}={v:.4g}" for k, v in zip(losses, values))
@@ -221,21 +312,81 @@ class PPOAgent:
         return f"{self.name}: gradient norm is {values[-1]} {where}"
 
     # ------------------------------------------------------------- checkpoint
-    def state_dict(self) -> dict:
-        """Network weights, optimiser state, shuffle RNG and update counter."""
-        return {
+    def state_dict(self, seed_index: int | None = None) -> dict:
+        """Network weights, optimiser state, shuffle RNGs and update counter: every seed's, or (``seed_index``)
+        one seed's alone, in the layout of a one-seed agent (its parameters ``[1, ...]`` slices)."""
+        state = {
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "shuffle_rng": self._shuffle.get_state(),
+            "shuffle_rng": [g.get_state() for g in self._shuffle],
             "updates": self.updates,
         }
+        if seed_index is None:
+            return state
+        return select_seed(self, state, seed_index)
 
     def load_state_dict(self, state: dict, strict: bool = True) -> None:
         self.actor.load_state_dict(state["actor"], strict=strict)
         self.critic.load_state_dict(state["critic"], strict=strict)
-        # torch's Optimizer.load_state_dict keeps the given moment tensors (no copy): copy them so
-        # that two agents loaded from one state do not share (and co-update) Adam's moments
-        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
-        self._shuffle.set_state(state["shuffle_rng"])
+        optimizer = copy.deepcopy(state["optimizer"])
+        for group in optimizer["param_groups"]:  # a capturable Adam keeps its lr a device tensor
+            if isinstance(self.optimizer.param_groups[0]["lr"], torch.Tensor):
+                group["lr"] = torch.as_tensor(float(group["lr"]), device=self.params[0].device)
+            else:
+                group["lr"] = float(group["lr"])
+        # torch's Optimizer.load_state_dict keeps the given moment tensors (no copy): the deepcopy
+        # keeps two agents loaded from one state from sharing (and co-updating) Adam's moments
+        self.optimizer.load_state_dict(optimizer)
+        rngs = state["shuffle_rng"]
+        rngs = [rngs] if isinstance(rngs, torch.Tensor) else list(rngs)
+        if len(rngs) != self.num_seeds:
+            raise ValueError(f"{self.name}: the state has {len(rngs)} seeds, this agent {self.num_seeds}")
+        for g, rng in zip(self._shuffle, rngs):
+            g.set_state(rng)
         self.updates = int(state["updates"])
+
+
+def _parameter_names(agent: PPOAgent) -> tuple[set[str], set[str]]:
+    return ({n for n, _ in agent.actor.named_parameters()}, {n for n, _ in agent.critic.named_parameters()})
+
+
+def select_seed(agent: PPOAgent, state: dict, index: int) -> dict:
+    """Seed ``index``'s part of a :meth:`PPOAgent.state_dict` of every seed (parameters and Adam moments sliced)."""
+    if agent.num_seeds == 1:
+        return state
+    pick = slice(index, index + 1)
+    actor_params, critic_params = _parameter_names(agent)
+    optimizer = {"param_groups": state["optimizer"]["param_groups"], "state": {
+        k: {name: (v[pick].clone() if isinstance(v, torch.Tensor) and v.ndim else v) for name, v in per_param.items()}
+        for k, per_param in state["optimizer"]["state"].items()}}
+    return {
+        "actor": {k: (v[pick].clone() if k in actor_params else v) for k, v in state["actor"].items()},
+        "critic": {k: (v[pick].clone() if k in critic_params else v) for k, v in state["critic"].items()},
+        "optimizer": optimizer,
+        "shuffle_rng": [state["shuffle_rng"][index]],
+        "updates": state["updates"],
+    }
+
+
+def join_seeds(agent: PPOAgent, states: Sequence[dict]) -> dict:
+    """One state of every seed from one-seed states (the inverse of :func:`select_seed`)."""
+    if len(states) == 1:
+        return states[0]
+    actor_params, critic_params = _parameter_names(agent)
+    first = states[0]
+
+    def cat(key, names):
+        return {k: (torch.cat([s[key][k] for s in states]) if k in names else v) for k, v in first[key].items()}
+
+    optimizer = {"param_groups": first["optimizer"]["param_groups"], "state": {
+        k: {name: (torch.cat([s["optimizer"]["state"][k][name] for s in states])
+                   if isinstance(v, torch.Tensor) and v.ndim else v) for name, v in per_param.items()}
+        for k, per_param in first["optimizer"]["state"].items()}}
+    updates = {int(s["updates"]) for s in states}
+    if len(updates) != 1:
+        raise ValueError(f"{agent.name}: the seeds' states are at different updates {sorted(updates)}")
+    return {"actor": cat("actor", actor_params), "critic": cat("critic", critic_params), "optimizer": optimizer,
+            "shuffle_rng": [rng for s in states for rng in
+                            ([s["shuffle_rng"]] if isinstance(s["shuffle_rng"], torch.Tensor) else s["shuffle_rng"])],
+            "updates": updates.pop()}

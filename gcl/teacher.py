@@ -112,7 +112,7 @@ class Teacher:
             return_log_prob=True, default_interaction_type="random",
         )
         critic = ValueOperator(critic_mlp, in_keys=["observation"])
-        self.agent = PPOAgent(actor.to(self.device), critic.to(self.device), cfg.ppo, seed=seed, name="teacher")
+        self.agent = PPOAgent(actor.to(self.device), critic.to(self.device), cfg.ppo, seeds=(seed,), name="teacher")
         self.noise = torch.Generator(device="cpu").manual_seed(seed + 1)
         #: per-slot (latent, return) pairs, newest first: ``[M, H, D + 1]``
         self.history = torch.zeros(num_slots, cfg.history, self.pair_dim, device=self.device)
@@ -181,7 +181,7 @@ class Teacher:
             return {}
         batch = torch.cat(self._transitions).unsqueeze(-1)  # [K, 1]: one-step segments
         self._transitions = []
-        stats = self.agent.update(batch)
+        stats = self.agent.update(batch)[0]
         out = {f"teacher/{k}": v for k, v in stats.items()}
         out["teacher/return"] = float(batch["next", "reward"].mean())
         out["teacher/transitions"] = float(batch.batch_size[0])

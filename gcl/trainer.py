@@ -1,38 +1,61 @@
 """The training loop: collect -> PPO update(s) -> curriculum update -> log -> eval -> checkpoint.
 
-:class:`Trainer` builds, from one resolved config (``configs/config.yaml``):
+:class:`Trainer` builds, from one resolved config (``configs/config.yaml``), for each of its
+``S`` seeds (``seeds``, or the one ``seed``):
 
 * the task splits (``train`` minus a fixed 10% ``val``; ``test`` is never trained on),
-* the curriculum (``gcl.curriculum.build_curriculum``) over the training maps,
-* a :class:`~barn_nav.env.BarnNavEnv` of ``M`` student envs (``2M`` with an
-  antagonist: ``[0, M)`` student, ``[M, 2M)`` antagonist) whose task pool is
-  the training maps, driven with the curriculum as a :class:`CurriculumEnv`
-  (the env stack that ``gcl bench env`` times too),
-* a :class:`~gcl.ppo.PPOAgent` per agent, a :class:`~gcl.logging.RunLogger`,
-  and a run directory (:mod:`gcl.runs`).
+* the seed's curriculum (``gcl.curriculum.build_curriculum``) over the training maps,
+* a run directory (:mod:`gcl.runs`) and a :class:`~gcl.logging.RunLogger`,
+
+and, shared by the seeds: one :class:`~barn_nav.env.BarnNavEnv` of ``S * A * M`` envs (``M``
+task slots per seed, ``A = 2`` with an antagonist), driven with the curricula as a
+:class:`CurriculumEnv` (the env stack that ``gcl bench env`` times too), and one
+:class:`~gcl.ppo.PPOAgent` per agent whose networks hold every seed's weights
+(:mod:`gcl.models`). What is shared is the work; what a seed learns is its own (see
+"Seeds" below).
+
+Env layout, agent-major (:class:`SeedLayout`): env ``a * S * M + s * M + i`` is agent ``a``
+(0 student, 1 antagonist) of seed ``s`` on that seed's slot ``i``. The student rows
+``[0, S * M)`` and the antagonist rows ``[S * M, 2 * S * M)`` are seed-major, as the networks
+read them. With one seed this is the single-run layout: ``[0, M)`` student, ``[M, 2M)`` antagonist.
 
 Collection is the trainer's own loop over ``CurriculumEnv.step_and_maybe_reset``
-(the policy of both agents, then one env call and the curriculum's device-side
+(the policy of both agents, then one env call and the curricula's device-side
 bookkeeping per step), as TorchRL's ``sota-implementations`` loop over a
 collector; nothing is read on the host during it but the env's action check
-(``env.check_actions``). Checkpoints are taken at iteration boundaries and hold
-everything the next iteration depends on: weights, optimisers, shuffling and
-global RNG states, the curriculum, the simulator state
-(``BarnNavEnv.get_sim_state``) and the carried tensordict (``TensorDict.to_dict``),
-all through public TorchRL and tensordict API. On the CPU backend a resumed run
-therefore continues exactly as if it had never stopped. SIGINT/SIGTERM finish the
-current iteration, save a checkpoint and stop (exit status ``128 + signal``).
+(``env.check_actions``). Checkpoints are taken at iteration boundaries, one per seed in the
+seed's run directory, and hold everything that seed's next iteration depends on, in the
+layout of a one-seed run: weights, optimisers, shuffling, sampling and host RNG states, the
+curriculum, the seed's envs' simulator state (``BarnNavEnv.get_sim_state`` rows) and carried
+tensordict (``TensorDict.to_dict``), all through public TorchRL and tensordict API. On the CPU
+backend a resumed run therefore continues exactly as if it had never stopped. SIGINT/SIGTERM
+finish the current iteration, save the checkpoints and stop (exit status ``128 + signal``).
+
+Seeds. Seed ``s`` has its own networks (initialised under its own RNG), Adam state, gradient
+clip and NaN guard (:class:`~gcl.ppo.PPOAgent`), minibatch shuffling generator, action-noise
+generators (:class:`~gcl.models.SeededSampler`), curriculum (its own generators, teacher and
+task slots) and host RNG streams (:class:`SeedRNG`, swapped in for the seed's host-side work:
+building its curriculum and networks, its curriculum's updates). So a seed trains as it would
+alone: on the CPU a 2-seed run gives each seed the metrics and weights of that seed's run
+alone, up to float rounding (``tests/test_seeds.py``).
+
+Schedules (the learning rate's decay, Manual CL's window) follow training progress,
+``iteration / trainer.iterations``, i.e. env-steps: never wall time, so a method's schedule does
+not depend on the card or on its own speed.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import json
 import math
 import random
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -42,60 +65,37 @@ from tensordict.nn import CudaGraphModule, TensorDictModuleBase
 from torchrl import compile_with_warmup
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from gcl.config import CompileConfig, load, to_dict, to_yaml, validate
+from gcl.config import CompileConfig, Config, load, to_dict, to_yaml, validate
 from gcl.errors import UserError
 from gcl.env_factory import load_taskset, make_base_env, task_splits
-from gcl.evaluate import EvalResult, evaluate
+from gcl.evaluate import EvalResult, evaluate_seeds
 from gcl.logging import RunLogger
-from gcl.models import make_agent_modules
-from gcl.ppo import PPOAgent, TrainingDiverged
+from gcl.models import SeededSampler, make_agent_modules
+from gcl.ppo import PPOAgent, TrainingDiverged, join_seeds
 from gcl.resources import checkout_root
-from gcl.runs import create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta, write_text_atomic
+from gcl.runs import (RunDir, create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta,
+                      write_text_atomic)
 
 REPO_ROOT = checkout_root()
 
 #: fractions of training at which pictures of the tasks being trained on are saved
 SNAPSHOT_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
-
-class SplitPolicy(TensorDictModuleBase):
-    """Student actor on envs ``[0, M)``, antagonist actor on ``[M, 2M)`` of a ``[2M]`` batch."""
-
-    def __init__(self, student, antagonist, num_slots: int):
-        super().__init__()
-        self.student, self.antagonist, self.num_slots = student, antagonist, num_slots
-        self.in_keys = list(student.in_keys)
-        self.out_keys = list(student.out_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        m = self.num_slots
-        first = self.student(tensordict[:m].clone(False))
-        second = self.antagonist(tensordict[m:].clone(False))
-        out = torch.cat([first, second], 0)
-        tensordict.update(out.select(*self.out_keys, strict=False))
-        return tensordict
+#: the file in a batched run's directory naming its seeds' run directories
+BATCH_FILE = "seeds.json"
 
 
-def collection_policy(policy, compiling: CompileConfig, device: torch.device):
-    """``policy`` as collection calls it: compiled (``compile.policy``, TorchRL's ``compile_with_warmup``) and/or
-    replayed as CUDA graphs (``compile.cudagraphs``, tensordict's ``CudaGraphModule``), as TorchRL's collectors do."""
-    if compiling.policy:
-        policy = compile_with_warmup(policy, warmup=1, **compiling.torch_compile_kwargs())
-    if compiling.cudagraphs:
-        policy = CudaGraphModule(policy, in_keys=[], out_keys=[], device=device)
-    return policy
-
-
+# ------------------------------------------------------------------ RNG streams
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
 
 
-def rng_state() -> dict[str, Any]:
-    """Global RNG states (python, numpy, torch CPU and CUDA)."""
+def rng_state(cuda: bool = True) -> dict[str, Any]:
+    """Global RNG states (python, numpy, torch CPU and, if ``cuda``, CUDA)."""
     state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-    if torch.cuda.is_available():
+    if cuda and torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
 
@@ -108,76 +108,254 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+class SeedRNG:
+    """One seed's host RNG streams (python, numpy, torch CPU), in use only inside :meth:`active`.
+
+    A run of ``S`` seeds in one process has one global RNG; each seed's host-side work (its
+    curriculum's teacher and decoder draws, its networks' initialisation) runs inside its
+    ``active()`` block, which swaps the seed's streams in and back out, so every seed draws the
+    numbers it would draw alone (seeded by :func:`seed_everything`).
+    """
+
+    def __init__(self, seed: int):
+        with torch.random.fork_rng(devices=[]):
+            outer = rng_state(cuda=False)
+            seed_everything(seed)
+            self.state = rng_state(cuda=False)
+            set_rng_state(outer)
+
+    @contextlib.contextmanager
+    def active(self):
+        outer = rng_state(cuda=False)
+        set_rng_state(self.state)
+        try:
+            yield
+        finally:
+            self.state = rng_state(cuda=False)
+            set_rng_state(outer)
+
+
+def sampler_generators(seeds: Sequence[int], agent: int, device) -> list[torch.Generator]:
+    """The action-noise generators of one agent (0 student, 1 antagonist), one per seed, on ``device``."""
+    return [torch.Generator(device=device).manual_seed(int(np.random.SeedSequence([seed, agent]).generate_state(1)[0]))
+            for seed in seeds]
+
+
+# ----------------------------------------------------------------- env layout
+class SeedLayout:
+    """Where each seed's envs sit in a batch of ``S`` seeds x ``A`` agents x ``M`` slots (agent-major).
+
+    Env ``a * S * M + s * M + i`` is agent ``a`` of seed ``s`` on slot ``i``; within one seed's
+    curriculum the same env is ``a * M + i`` (:class:`~gcl.curriculum.CurriculumTransform`'s layout).
+
+    Attributes:
+        rows: ``[S, A * M]`` int64, seed ``s``'s envs in its own order.
+    """
+
+    def __init__(self, num_seeds: int, agents: int, num_slots: int):
+        self.num_seeds, self.agents, self.num_slots = num_seeds, agents, num_slots
+        self.num_envs = num_seeds * agents * num_slots
+        self.rows = torch.arange(self.num_envs).reshape(agents, num_seeds, num_slots).transpose(0, 1).reshape(num_seeds, -1)
+        self._device_rows: dict[torch.device, torch.Tensor] = {}
+
+    @property
+    def trivial(self) -> bool:
+        """One seed: the batch is that seed's envs in its own order."""
+        return self.num_seeds == 1
+
+    def rows_on(self, device) -> torch.Tensor:
+        device = torch.device(device)
+        if device not in self._device_rows:
+            self._device_rows[device] = self.rows.to(device)
+        return self._device_rows[device]
+
+    def split(self, x: torch.Tensor) -> torch.Tensor:
+        """``[N, *F]`` -> ``[S, A * M, *F]``: each seed's envs in its own order."""
+        return x[self.rows_on(x.device)]
+
+    def join(self, parts: torch.Tensor) -> torch.Tensor:
+        """``[S, A * M, *F]`` -> ``[N, *F]`` (the inverse of :meth:`split`)."""
+        out = parts.new_empty((self.num_envs, *parts.shape[2:]))
+        out[self.rows_on(parts.device).reshape(-1)] = parts.reshape(self.num_envs, *parts.shape[2:])
+        return out
+
+    def take(self, tree: Any, seed_index: int) -> Any:
+        """Seed ``seed_index``'s rows of every ``[N, ...]`` tensor in a nested dict (others kept)."""
+        rows = self.rows[seed_index]
+        if isinstance(tree, dict):
+            return {k: self.take(v, seed_index) for k, v in tree.items()}
+        if isinstance(tree, torch.Tensor) and tree.ndim and tree.shape[0] == self.num_envs:
+            return tree[rows.to(tree.device)].clone()
+        return tree
+
+    def put(self, trees: Sequence[Any]) -> Any:
+        """One nested dict of ``[N, ...]`` tensors from every seed's :meth:`take` (the first seed's other entries)."""
+        first = trees[0]
+        if isinstance(first, dict):
+            return {k: self.put([t[k] for t in trees]) for k in first}
+        per_seed = self.agents * self.num_slots
+        if isinstance(first, torch.Tensor) and first.ndim and first.shape[0] == per_seed:
+            return self.join(torch.stack(list(trees)))
+        return first
+
+
+# ------------------------------------------------------------------ env stack
+class SplitPolicy(TensorDictModuleBase):
+    """Student policy on envs ``[0, K)``, antagonist policy on ``[K, 2K)`` of a ``[2K]`` batch."""
+
+    def __init__(self, student, antagonist, num_student_envs: int):
+        super().__init__()
+        self.student, self.antagonist, self.num_student_envs = student, antagonist, num_student_envs
+        self.in_keys = list(student.in_keys)
+        self.out_keys = list(student.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self.num_student_envs
+        first = self.student(tensordict[:k].clone(False))
+        second = self.antagonist(tensordict[k:].clone(False))
+        out = torch.cat([first, second], 0)
+        tensordict.update(out.select(*self.out_keys, strict=False))
+        return tensordict
+
+
+def collection_policy(actor, generators: Sequence[torch.Generator], compiling: CompileConfig, device: torch.device):
+    """An actor as collection calls it: its network compiled (``compile.policy``, TorchRL's ``compile_with_warmup``)
+    and/or replayed as CUDA graphs (``compile.cudagraphs``, tensordict's ``CudaGraphModule``), as TorchRL's collectors
+    do, then sampled with each seed's own generator (:class:`~gcl.models.SeededSampler`)."""
+    net = actor.module[0]  # the TensorDictModule writing loc and scale
+    if compiling.policy:
+        net = compile_with_warmup(net, warmup=1, **compiling.torch_compile_kwargs())
+    if compiling.cudagraphs:
+        net = CudaGraphModule(net, device=device)
+    return SeededSampler(actor, generators, params=net)
+
+
 #: the keys of :func:`episode_stats` after ``episodes``, and the ``"next"`` entries they average
 EPISODE_STATS = {"return": "episode_reward", "success": "success", "collision": "collision", "progress": "progress",
                  "steps": "step_count"}
 
 
-def episode_stats(batch: TensorDictBase) -> dict[str, float]:
-    """Means over the episodes that finished inside a collected batch ``[N, T]`` (NaN if none); one host read."""
+def episode_stats(batch: TensorDictBase, num_seeds: int = 1) -> list[dict[str, float]]:
+    """Per seed, means over the episodes that finished inside a seed-major batch ``[S * N, T]`` (NaN if none);
+    one host read."""
     nxt = batch["next"]
-    done = nxt["done"].squeeze(-1)
-    sums = [torch.where(done, nxt[key].squeeze(-1).double(), 0.0).sum() for key in EPISODE_STATS.values()]
-    count, *sums = torch.stack([done.sum().double(), *sums]).tolist()
-    return {"episodes": count, **{k: (v / count if count else math.nan) for k, v in zip(EPISODE_STATS, sums)}}
+    done = nxt["done"].reshape(num_seeds, -1)
+    sums = [torch.where(done, nxt[key].reshape(num_seeds, -1).double(), 0.0).sum(1) for key in EPISODE_STATS.values()]
+    table = torch.stack([done.sum(1).double(), *sums], 1).tolist()
+    return [{"episodes": count, **{k: (v / count if count else math.nan) for k, v in zip(EPISODE_STATS, rest)}}
+            for count, *rest in table]
 
 
 class CurriculumEnv:
-    """The env stack that training and ``gcl bench env`` step: a ``BarnNavEnv`` whose tasks a curriculum gives.
+    """The env stack that training and ``gcl bench env`` step: a ``BarnNavEnv`` whose tasks curricula give.
 
-    Per step, :meth:`step_and_maybe_reset`: one ``BarnNavEnv.step_and_maybe_reset`` (one backend
-    call: the step and the restarts of the envs it ended, each on the pool row of its input's
-    ``task_index``), then the curriculum transform's bookkeeping (:meth:`CurriculumTransform.record`)
-    and the rows the envs restart on at the next step (:meth:`CurriculumTransform.restart_index`),
-    written as the returned tensordict's ``task_index``. All of it tensor ops on the env's device:
-    nothing is read on the host but the env's action check.
+    One curriculum per seed (:class:`SeedLayout`: seed ``s``'s envs are ``layout.rows[s]``). Per step,
+    :meth:`step_and_maybe_reset`: one ``BarnNavEnv.step_and_maybe_reset`` (one backend call: the
+    step and the restarts of the envs it ended, each on the pool row of its input's
+    ``task_index``), then each curriculum transform's bookkeeping on its seed's envs
+    (:meth:`CurriculumTransform.record`) and the rows they restart on at the next step
+    (:meth:`CurriculumTransform.restart_index`), written as the returned tensordict's
+    ``task_index``. All of it tensor ops on the env's device: nothing is read on the host but the
+    env's action check.
 
-    At an iteration boundary, :meth:`end_iteration`: the curriculum's update
-    (:meth:`Curriculum.update`), then a TorchRL reset (``env.reset`` with ``_reset`` and the
-    curriculum's ``task`` / ``task_index``) of the envs whose slot got a new task. The curriculum's
-    real tasks must be the env's task pool, row for row (the trainer builds both from the
-    training split).
+    At an iteration boundary, :meth:`end_iteration`: each curriculum's update
+    (:meth:`Curriculum.update`, inside its seed's :class:`SeedRNG`), then one TorchRL reset
+    (``env.reset`` with ``_reset`` and the curricula's ``task`` / ``task_index``) of the envs whose
+    slot got a new task. The curricula's real tasks must be the env's task pool, row for row (the
+    trainer builds both from the training split).
 
     Args:
-        env: the ``BarnNavEnv`` (``num_envs == curriculum.num_envs``).
-        curriculum: a :class:`~gcl.curriculum.Curriculum`; its transform's tables go to the env's device.
+        env: the ``BarnNavEnv`` (``num_envs`` = the curricula's envs together).
+        curricula: a :class:`~gcl.curriculum.Curriculum`, or one per seed (all with the same slots and agents).
+        rngs: the seeds' :class:`SeedRNG` (``None``: the global RNG, for a single curriculum).
 
     Attributes:
         td: the carried tensordict (the next step's input), after :meth:`reset`.
+        layout: the :class:`SeedLayout`.
     """
 
-    def __init__(self, env, curriculum):
-        if env.num_envs != curriculum.num_envs:
-            raise ValueError(f"the env has {env.num_envs} envs, the curriculum {curriculum.num_envs}")
-        self.env, self.curriculum, self.transform = env, curriculum, curriculum.transform
-        self.transform.set_device(env.device)
+    def __init__(self, env, curricula, rngs: Sequence[SeedRNG] | None = None):
+        self.curricula = list(curricula) if isinstance(curricula, (list, tuple)) else [curricula]
+        first = self.curricula[0]
+        agents = 2 if first.uses_antagonist else 1
+        self.layout = SeedLayout(len(self.curricula), agents, first.num_envs // agents)
+        if env.num_envs != self.layout.num_envs:
+            raise ValueError(f"the env has {env.num_envs} envs, the curriculum {self.layout.num_envs}")
+        if any(c.num_envs != first.num_envs for c in self.curricula):
+            raise ValueError("the curricula of one env stack must have the same number of envs")
+        self.env = env
+        self.transforms = [c.transform for c in self.curricula]
+        for transform in self.transforms:
+            transform.set_device(env.device)
+        self.rngs = list(rngs) if rngs is not None else None
         self.td: TensorDictBase | None = None
 
     @property
     def num_envs(self) -> int:
         return self.env.num_envs
 
+    # back compatibility of the one-seed stack
+    @property
+    def curriculum(self):
+        return self.curricula[0]
+
+    @property
+    def transform(self):
+        return self.transforms[0]
+
+    def _seed_context(self, index: int):
+        return self.rngs[index].active() if self.rngs is not None else contextlib.nullcontext()
+
+    def _restart_index(self) -> torch.Tensor:
+        if self.layout.trivial:
+            return self.transforms[0].restart_index()
+        return self.layout.join(torch.stack([t.restart_index() for t in self.transforms]))
+
     def reset(self, envs: torch.Tensor | None = None) -> TensorDictBase:
-        """Start the episodes of every env (or those where ``envs [N]`` bool) on the curriculum's tasks.
+        """Start the episodes of every env (or those where ``envs [N]`` bool) on the curricula's tasks.
 
         Sets and returns :attr:`td`. A TorchRL reset (a few host reads), once per iteration at most.
         """
         n, dev = self.env.num_envs, self.env.device
         mask = torch.ones(n, dtype=torch.bool, device=dev) if envs is None else envs.to(dev)
-        entries = self.transform.reset_entries(TensorDict({"_reset": mask.unsqueeze(-1)}, batch_size=[n], device=dev))
+        masks = mask[None] if self.layout.trivial else self.layout.split(mask)
+        parts = []
+        for s, transform in enumerate(self.transforms):
+            with self._seed_context(s):
+                parts.append(transform.reset_entries(TensorDict({"_reset": masks[s].unsqueeze(-1)},
+                                                                batch_size=masks[s].shape, device=dev)))
+        entries = parts[0] if self.layout.trivial else TensorDict(
+            {key: self.layout.join(torch.stack([p[key] for p in parts])) for key in parts[0].keys()},
+            batch_size=[n], device=dev)
         if self.td is None or envs is None:
             td = self.env.reset(entries)
         else:
             td = self.env.reset(self.td.update(entries))
         td = td.exclude("task", "_reset")
-        self.td = td.set("task_index", self.transform.restart_index())
+        self.td = td.set("task_index", self._restart_index())
         return self.td
 
     def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """TorchRL's ``step_and_maybe_reset`` of the stack: ``(tensordict with "next", next step's input)``."""
         tensordict, carried = self.env.step_and_maybe_reset(tensordict)
-        self.transform.record(tensordict, tensordict.get("next"))
-        return tensordict, carried.set("task_index", self.transform.restart_index())
+        nxt = tensordict.get("next")
+        if self.layout.trivial:
+            self.transforms[0].record(tensordict, nxt)
+        else:
+            t0 = self.transforms[0]
+            split = self.layout.split
+            reward, done = split(nxt.get(t0.reward_key)), split(nxt.get(t0.done_key))
+            index = tensordict.get(t0.index_key, None) if t0.index_key is not None else None
+            index = None if index is None else split(index)
+            returns = []
+            for s, transform in enumerate(self.transforms):
+                k = reward.shape[1]
+                step = TensorDict({} if index is None else {transform.index_key: index[s]}, batch_size=[k])
+                out = transform.record(step, TensorDict({transform.reward_key: reward[s], transform.done_key: done[s]},
+                                                        batch_size=[k]))
+                returns.append(out.get(transform.return_key))
+            nxt.set(t0.return_key, self.layout.join(torch.stack(returns)))
+        return tensordict, carried.set("task_index", self._restart_index())
 
     @torch.no_grad()
     def collect(self, policy, steps: int) -> TensorDictBase:
@@ -193,119 +371,224 @@ class CurriculumEnv:
         self.td = td
         return torch.stack(out, dim=1)
 
-    def end_iteration(self) -> dict[str, float]:
-        """The curriculum's update at an iteration boundary, and the restart of the envs given new tasks."""
-        logs, restart = self.curriculum.update()
-        if restart is not None:
-            self.reset(restart)
+    def end_iteration(self) -> list[dict[str, float]]:
+        """Each curriculum's update at an iteration boundary (its scalars, per seed), and the restart of the
+        envs given new tasks."""
+        logs, masks = [], []
+        for s, curriculum in enumerate(self.curricula):
+            with self._seed_context(s):
+                scalars, restart = curriculum.update()
+            logs.append(scalars)
+            masks.append(restart)
+        if any(m is not None for m in masks):
+            per_seed = self.layout.agents * self.layout.num_slots
+            masks = [torch.zeros(per_seed, dtype=torch.bool, device=self.env.device) if m is None else m.to(self.env.device)
+                     for m in masks]
+            self.reset(masks[0] if self.layout.trivial else self.layout.join(torch.stack(masks)))
         return logs
 
-    def state_dict(self) -> dict[str, Any]:
-        """The simulator, the carried tensordict and the curriculum (CPU copies)."""
-        return {"sim": self.env.get_sim_state(), "td": self.td.cpu().to_dict(),
-                "curriculum": self.curriculum.state_dict()}
+    def state_dict(self, seed_index: int = 0) -> dict[str, Any]:
+        """Seed ``seed_index``'s simulator rows, carried tensordict rows and curriculum (CPU copies),
+        in the layout of a one-seed stack."""
+        sim, td = self.env.get_sim_state(), self.td.cpu().to_dict()
+        if not self.layout.trivial:
+            sim, td = self.layout.take(sim, seed_index), self.layout.take(td, seed_index)
+        return {"sim": sim, "td": td, "curriculum": self.curricula[seed_index].state_dict()}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.curriculum.load_state_dict(state["curriculum"])
-        self.env.set_sim_state(state["sim"])
-        self.td = TensorDict(state["td"], batch_size=self.env.batch_size).to(self.env.device)
+    def load_state_dict(self, states: dict[str, Any] | Sequence[dict[str, Any]]) -> None:
+        """Restore :meth:`state_dict` of every seed (a list, in seed order; one dict for one seed)."""
+        states = [states] if isinstance(states, dict) else list(states)
+        if len(states) != len(self.curricula):
+            raise ValueError(f"{len(states)} seed states for an env stack of {len(self.curricula)} seeds")
+        for curriculum, state in zip(self.curricula, states):
+            curriculum.load_state_dict(state["curriculum"])
+        if self.layout.trivial:
+            sim, td = states[0]["sim"], states[0]["td"]
+        else:
+            sim, td = self.layout.put([s["sim"] for s in states]), self.layout.put([s["td"] for s in states])
+        self.env.set_sim_state(sim)
+        self.td = TensorDict(td, batch_size=self.env.batch_size).to(self.env.device)
+
+
+# ------------------------------------------------------------------ run dirs
+def _seed_dirs(cfg: Config) -> tuple[RunDir | None, list[RunDir]]:
+    """A new run's directories: ``(batch directory or None, one run directory per seed)``."""
+    if cfg.seeds is None:
+        return None, [create_run_dir(cfg.run_dir, cfg.runs_root, cfg.method.name, cfg.seed)]
+    batch = create_run_dir(cfg.run_dir, cfg.runs_root, cfg.method.name, "_".join(map(str, cfg.seeds)))
+    write_text_atomic(batch.root / BATCH_FILE, json.dumps({"seeds": list(cfg.seeds)}) + "\n")
+    return batch, [create_run_dir(batch.root / f"s{seed}", cfg.runs_root, cfg.method.name, seed) for seed in cfg.seeds]
+
+
+def open_batch(path: str | Path) -> tuple[RunDir | None, list[RunDir]]:
+    """An existing run to resume: a run directory, or a batched run's directory (its ``seeds.json``)."""
+    root = Path(path)
+    listing = root / BATCH_FILE
+    if listing.is_file():
+        seeds = json.loads(listing.read_text())["seeds"]
+        return RunDir(root), [open_run_dir(root / f"s{seed}") for seed in seeds]
+    return None, [open_run_dir(root)]
+
+
+def seed_config(cfg: Config, seed: int, run: RunDir) -> Config:
+    """The config of one seed of a run, as a one-seed run of it would have (``seeds`` unset)."""
+    return dataclasses.replace(cfg, seed=int(seed), seeds=None, run_dir=str(run.root), resume=None)
 
 
 class Trainer:
-    """One training run, new or resumed.
+    """One training run of one or several seeds, new or resumed.
 
     Args:
         cfg: the composed config (``configs/config.yaml``), checked first
             (:func:`gcl.config.validate`: a bad value raises before anything is written).
-            ``cfg.resume`` set to a run directory continues that run with its own saved
-            config (other settings of ``cfg`` are ignored); otherwise a new run directory is
-            created (``cfg.run_dir`` or ``<runs_root>/<date>_<time>_<method>_s<seed>``).
+            ``cfg.seeds`` trains those seeds together (one run directory each, ``<run_dir>/s<seed>``);
+            otherwise the one ``cfg.seed``. ``cfg.resume`` set to a run directory (or a batched run's
+            directory) continues that run with its own saved config (other settings of ``cfg`` are
+            ignored); otherwise new run directories are created (``cfg.run_dir`` or
+            ``<runs_root>/<date>_<time>_<method>_s<seed>``).
 
     Attributes:
-        cfg: the run's typed config (:class:`gcl.config.Config`).
+        cfg: the first seed's typed config (:class:`gcl.config.Config`); ``cfgs``: every seed's.
+        seeds: the seeds, in batch order; ``runs``, ``curricula``, ``loggers``: one per seed
+            (``run``, ``curriculum``, ``logger``: the first seed's).
     """
 
     def __init__(self, cfg: DictConfig):
         self._stop_signal: int | None = None
-        state = None
+        states = None
         cfg = validate(cfg)
         if cfg.resume is not None:
-            self.run = open_run_dir(cfg.resume)
-            cfg = load(self.run.config)
-            state = load_checkpoint(self.run.checkpoint)
+            self.batch_dir, self.runs = open_batch(cfg.resume)
+            self.cfgs = [load(run.config) for run in self.runs]
+            states = [load_checkpoint(run.checkpoint) for run in self.runs]
+            self.batched = self.batch_dir is not None
         else:
-            self.run = create_run_dir(cfg.run_dir, cfg.runs_root, cfg.method.name, cfg.seed)
-            write_text_atomic(self.run.config, to_yaml(cfg))
-            write_meta(self.run, REPO_ROOT)
-        self.cfg = cfg
+            self.batch_dir, self.runs = _seed_dirs(cfg)
+            self.batched = cfg.seeds is not None
+            seeds = cfg.seeds if cfg.seeds is not None else (cfg.seed,)
+            self.cfgs = [seed_config(cfg, seed, run) for seed, run in zip(seeds, self.runs)]
+            for seed_cfg, run in zip(self.cfgs, self.runs):
+                write_text_atomic(run.config, to_yaml(seed_cfg))
+                write_meta(run, REPO_ROOT, {"seeds_batched": list(seeds)} if self.batched else None)
+        self.cfg = cfg = self.cfgs[0]
+        self.seeds = [c.seed for c in self.cfgs]
+        self._check_seeds_agree()
+        self.run = self.runs[0]
         tcfg = cfg.trainer
         if tcfg.torch_threads is not None:
             torch.set_num_threads(tcfg.torch_threads)
-        seed_everything(cfg.seed)
+        self.rngs = [SeedRNG(seed) for seed in self.seeds]
 
-        # tasks and curriculum
+        # tasks and curricula
         self.splits = task_splits(load_taskset(cfg.env.taskset), cfg.env.val_fraction, cfg.env.val_seed)
         self.num_slots = cfg.env.num_envs
         from gcl.curriculum import build_curriculum
 
-        self.curriculum = build_curriculum(cfg.method, self.splits["train"], self.num_slots, "cpu", cfg.seed)
-        self.num_envs = self.num_slots * (2 if self.curriculum.uses_antagonist else 1)
+        self.curricula = []
+        for seed, rng in zip(self.seeds, self.rngs):
+            with rng.active():
+                self.curricula.append(build_curriculum(cfg.method, self.splits["train"], self.num_slots, "cpu", seed))
+        self.curriculum = self.curricula[0]
+        agents = 2 if self.curriculum.uses_antagonist else 1
+        self.num_envs = len(self.seeds) * agents * self.num_slots
 
         # env stack, agents, policy
         self.base_env = make_base_env(vars(cfg.env), self.num_envs, self.splits["train"].grids, cfg.seed,
                                       time_limit_s=cfg.env.train_time_limit_s)
-        self.env = CurriculumEnv(self.base_env, self.curriculum)
+        self.env = CurriculumEnv(self.base_env, self.curricula, self.rngs)
         compiling = cfg.compile
-        update_compile = compiling.torch_compile_kwargs() if compiling.update else None
-        self.student = PPOAgent(*make_agent_modules(cfg.model, self.base_env), cfg.ppo, seed=cfg.seed, name="student",
-                                compile=update_compile)
+        device = self.base_env.device
+        agent_kwargs = {"compile": compiling.torch_compile_kwargs() if compiling.update else None,
+                        "cudagraphs": compiling.cudagraphs}
+        initialisers = [rng.active for rng in self.rngs]
+        self.student = PPOAgent(*make_agent_modules(cfg.model, self.base_env, initialisers), cfg.ppo,
+                                seeds=self.seeds, name="student", **agent_kwargs)
+        self.generators = [sampler_generators(self.seeds, 0, device)]
+        policy = collection_policy(self.student.actor, self.generators[0], compiling, device)
         self.antagonist = None
-        policy = self.student.actor
         if self.curriculum.uses_antagonist:
-            self.antagonist = PPOAgent(*make_agent_modules(cfg.model, self.base_env), cfg.ppo, seed=cfg.seed + 1,
-                                       name="antagonist", compile=update_compile)
-            policy = SplitPolicy(self.student.actor, self.antagonist.actor, self.num_slots)
+            self.antagonist = PPOAgent(*make_agent_modules(cfg.model, self.base_env, initialisers), cfg.ppo,
+                                       seeds=[s + 1 for s in self.seeds], name="antagonist", **agent_kwargs)
+            self.generators.append(sampler_generators(self.seeds, 1, device))
+            policy = SplitPolicy(policy, collection_policy(self.antagonist.actor, self.generators[1], compiling, device),
+                                 len(self.seeds) * self.num_slots)
+        self.policy = policy
         self.frames_per_batch = self.num_envs * tcfg.frames_per_env
-        self.policy = collection_policy(policy, compiling, self.base_env.device)
         self._eval_envs: dict[str, Any] = {}
         self.iteration, self.frames, self.wall_time = 0, 0, 0.0
         self.snapshots_done: list[float] = []
-        if state is not None:
-            self._restore(state)
+        if states is not None:
+            self._restore(states)
         else:
             self.env.reset()
-        self.logger = RunLogger(self.run.root, cfg.logger, self.run.root.name,
-                                wandb_id=None if state is None else state.get("wandb_id"))
-        self.logger.csv.truncate(self.iteration)
+        self.loggers = [RunLogger(run.root, c.logger, run.root.name,
+                                  wandb_id=None if states is None else state.get("wandb_id"))
+                        for run, c, state in zip(self.runs, self.cfgs, states or [None] * len(self.runs))]
+        self.logger = self.loggers[0]
+        for logger in self.loggers:
+            logger.csv.truncate(self.iteration)
+
+    def _check_seeds_agree(self) -> None:
+        """The seeds of one batched run share everything but the seed (a resumed batch is checked too)."""
+        if len(set(self.seeds)) != len(self.seeds):
+            raise UserError(f"seeds must be distinct, got {self.seeds}")
+        first = to_dict(dataclasses.replace(self.cfgs[0], seed=0, run_dir=None))
+        for c in self.cfgs[1:]:
+            if to_dict(dataclasses.replace(c, seed=0, run_dir=None)) != first:
+                raise UserError(f"the seeds' configs of {self.batch_dir.root if self.batch_dir else 'this run'} "
+                                f"differ in more than the seed")
+
+    @property
+    def num_seeds(self) -> int:
+        return len(self.seeds)
+
+    @property
+    def finished(self) -> bool:
+        """The run reached ``trainer.iterations`` (and, with ``trainer.final_test``, every seed's test result is written)."""
+        if self.iteration < self.cfg.trainer.iterations:
+            return False
+        return not self.cfg.trainer.final_test or all((run.eval_dir / "test.json").is_file() for run in self.runs)
 
     # ------------------------------------------------------------- checkpoint
-    def state_dict(self) -> dict[str, Any]:
-        """Everything the next iteration depends on (see module docstring)."""
+    def state_dict(self, seed_index: int = 0) -> dict[str, Any]:
+        """Everything seed ``seed_index``'s next iteration depends on (see module docstring), as a one-seed run's."""
+        agents = [self.student] + ([self.antagonist] if self.antagonist is not None else [])
         return {
             "iteration": self.iteration,
             "frames": self.frames,
             "wall_time": self.wall_time,
             "snapshots_done": list(self.snapshots_done),
-            "student": self.student.state_dict(),
-            "antagonist": None if self.antagonist is None else self.antagonist.state_dict(),
-            "env": self.env.state_dict(),
-            "rng": rng_state(),
-            "wandb_id": self.logger.wandb_id if hasattr(self, "logger") else None,
-            "config": to_dict(self.cfg),
+            "student": self.student.state_dict(seed_index),
+            "antagonist": None if self.antagonist is None else self.antagonist.state_dict(seed_index),
+            "sampler_rng": [gens[seed_index].get_state() for gens in self.generators[: len(agents)]],
+            "env": self.env.state_dict(seed_index),
+            "rng": self.rngs[seed_index].state,
+            "wandb_id": self.loggers[seed_index].wandb_id if hasattr(self, "loggers") else None,
+            "config": to_dict(self.cfgs[seed_index]),
         }
 
-    def _restore(self, state: dict[str, Any]) -> None:
-        self.iteration, self.frames = int(state["iteration"]), int(state["frames"])
-        self.wall_time = float(state["wall_time"])
-        self.snapshots_done = list(state["snapshots_done"])
-        self.student.load_state_dict(state["student"])
+    def _restore(self, states: list[dict[str, Any]]) -> None:
+        iterations = {int(s["iteration"]) for s in states}
+        if len(iterations) != 1:
+            raise UserError(f"{self.batch_dir.root}: its seeds' checkpoints are at different iterations "
+                            f"{sorted(iterations)}")
+        first = states[0]
+        self.iteration, self.frames = int(first["iteration"]), int(first["frames"])
+        self.wall_time = float(first["wall_time"])
+        self.snapshots_done = list(first["snapshots_done"])
+        self.student.load_state_dict(join_seeds(self.student, [s["student"] for s in states]))
         if self.antagonist is not None:
-            self.antagonist.load_state_dict(state["antagonist"])
-        self.env.load_state_dict(state["env"])
-        set_rng_state(state["rng"])
+            self.antagonist.load_state_dict(join_seeds(self.antagonist, [s["antagonist"] for s in states]))
+        for agent, gens in enumerate(self.generators):
+            for gen, state in zip(gens, states):
+                gen.set_state(state["sampler_rng"][agent])
+        self.env.load_state_dict([s["env"] for s in states])
+        for rng, state in zip(self.rngs, states):
+            rng.state = state["rng"]
 
-    def save(self) -> Path:
-        return save_checkpoint(self.run.checkpoint, self.state_dict())
+    def save(self) -> list[Path]:
+        """Every seed's checkpoint (each in its run directory)."""
+        return [save_checkpoint(run.checkpoint, self.state_dict(i)) for i, run in enumerate(self.runs)]
 
     # --------------------------------------------------------------- signals
     def _on_signal(self, signum, frame) -> None:
@@ -316,72 +599,88 @@ class Trainer:
               f"then saving a checkpoint", file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ eval
-    def evaluate_split(self, split: str, max_maps: int | None = None, episodes_per_map: int = 1) -> EvalResult:
-        """Deterministic evaluation of the student on ``split`` (``val`` / ``test`` / ``train``)."""
+    def evaluate_seeds(self, split: str, max_maps: int | None = None, episodes_per_map: int = 1) -> list[EvalResult]:
+        """Deterministic evaluation of every seed's student on ``split`` (``val`` / ``test`` / ``train``), together."""
         tasks = self.splits[split]
         if max_maps is not None:
             tasks = tasks[:max_maps]
         key = f"{split}:{len(tasks)}:{episodes_per_map}"
         if key not in self._eval_envs:
-            self._eval_envs[key] = make_base_env(vars(self.cfg.env), len(tasks) * episodes_per_map, tasks.grids,
-                                                 self.cfg.seed)
-        return evaluate(self.student.actor, self._eval_envs[key], tasks, episodes_per_map, split)
+            grids = np.concatenate([tasks.grids] * self.num_seeds)
+            self._eval_envs[key] = make_base_env(vars(self.cfg.env), self.num_seeds * len(tasks) * episodes_per_map,
+                                                 grids, self.cfg.seed)
+        return evaluate_seeds(self.student.actor, self._eval_envs[key], tasks, episodes_per_map, split,
+                              num_seeds=self.num_seeds)
+
+    def evaluate_split(self, split: str, max_maps: int | None = None, episodes_per_map: int = 1):
+        """:meth:`evaluate_seeds`: one :class:`EvalResult`, or one per seed for a batched run."""
+        results = self.evaluate_seeds(split, max_maps, episodes_per_map)
+        return results if self.batched else results[0]
 
     # ------------------------------------------------------------------ media
     def progress(self) -> float:
-        """Training progress in [0, 1]: iterations done, or wall time spent of ``trainer.time_budget_s``."""
-        tcfg = self.cfg.trainer
-        fraction = self.iteration / tcfg.iterations
-        if tcfg.time_budget_s is not None:
-            fraction = max(fraction, self.wall_time / tcfg.time_budget_s)
-        return min(fraction, 1.0)
+        """Training progress in [0, 1]: iterations done of ``trainer.iterations`` (env-steps, never wall time)."""
+        return min(self.iteration / self.cfg.trainer.iterations, 1.0)
 
     def _maybe_snapshot(self) -> None:
         fraction = self.progress()
         for mark in SNAPSHOT_FRACTIONS:
             if fraction + 1e-9 >= mark and mark not in self.snapshots_done:
-                grids = self.curriculum.snapshot(self.cfg.trainer.snapshot_tasks).cpu().numpy()
-                path = self.run.media / f"tasks_{int(round(mark * 100)):03d}.png"
                 self.snapshots_done.append(mark)
-                try:
-                    save_task_montage(grids, path, f"tasks trained on at {mark:.0%} (iteration {self.iteration})")
-                except ImportError as exc:  # a headless GPU box without matplotlib: keep training
-                    print(f"gcl: task snapshot skipped ({exc})", file=sys.stderr)
-                    continue
-                self.logger.log_image("media/tasks", path, self.frames)
+                for run, curriculum, logger in zip(self.runs, self.curricula, self.loggers):
+                    grids = curriculum.snapshot(self.cfg.trainer.snapshot_tasks).cpu().numpy()
+                    path = run.media / f"tasks_{int(round(mark * 100)):03d}.png"
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    np.savez_compressed(path.with_suffix(".npz"), grids=grids, fraction=mark, iteration=self.iteration)
+                    try:
+                        save_task_montage(grids, path, f"tasks trained on at {mark:.0%} (iteration {self.iteration})")
+                    except ImportError as exc:  # a headless GPU box without matplotlib: keep training
+                        print(f"gcl: task snapshot skipped ({exc})", file=sys.stderr)
+                        continue
+                    logger.log_image("media/tasks", path, self.frames)
 
     # ------------------------------------------------------------------ train
-    def train(self, until: int | None = None) -> dict[str, float]:
+    def train(self, until: int | None = None, deadline: float | None = None):
         """Run iterations up to ``until`` (default: ``trainer.iterations``), checkpointing on the way.
 
-        Returns the last logged row of scalars. When the run reaches
-        ``trainer.iterations`` it also evaluates on the test split (if
-        ``trainer.final_test``) and writes ``eval/test.{json,md}``.
+        Args:
+            until: stop after this iteration.
+            deadline: a ``time.monotonic()`` value: training stops at the first iteration boundary
+                after it, with a checkpoint, unfinished (``trainer.time_budget_s`` sets one from the
+                training time already spent). Resume it later with ``resume=``.
+
+        Returns the last logged row of scalars (one dict; a batched run: one per seed). When the
+        run reaches ``trainer.iterations`` it also evaluates on the test split (if
+        ``trainer.final_test``) and writes ``eval/test.{json,md}`` in every seed's run directory.
         """
         tcfg = self.cfg.trainer
         total = tcfg.iterations
         until = total if until is None else min(int(until), total)
+        if tcfg.time_budget_s is not None:
+            budget = time.monotonic() + max(tcfg.time_budget_s - self.wall_time, 0.0)
+            deadline = budget if deadline is None else min(deadline, budget)
         handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        scalars: dict[str, float] = {}
+        rows: list[dict[str, float]] = [{} for _ in self.seeds]
         bar = None
         try:
             if tcfg.progress_bar:
                 from tqdm.auto import tqdm
 
                 bar = tqdm(total=total, initial=self.iteration, unit="it", dynamic_ncols=True,
-                           desc=self.run.root.name, file=sys.stdout)
-            while self.iteration < until and self.progress() < 1.0:
-                scalars = self.iterate()
+                           desc=(self.batch_dir or self.run).root.name, file=sys.stdout)
+            while self.iteration < until:
+                rows = self.iterate_seeds()
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix(ret=f"{scalars.get('train/return', math.nan):.2f}",
-                                    succ=f"{scalars.get('train/success', math.nan):.2f}",
-                                    fps=f"{scalars['perf/env_steps_per_s']:.0f}")
+                    bar.set_postfix(ret=f"{rows[0].get('train/return', math.nan):.2f}",
+                                    succ=f"{rows[0].get('train/success', math.nan):.2f}",
+                                    fps=f"{rows[0]['perf/env_steps_per_s']:.0f}")
                 interval = tcfg.checkpoint_interval
-                if self._stop_signal is not None or self.iteration == until or self.progress() >= 1.0 or (
+                out_of_time = deadline is not None and time.monotonic() >= deadline
+                if self._stop_signal is not None or out_of_time or self.iteration == until or (
                         interval > 0 and self.iteration % interval == 0):
                     self.save()
-                if self._stop_signal is not None:
+                if self._stop_signal is not None or out_of_time:
                     break
         except TrainingDiverged as exc:
             kept = (f"the last good checkpoint is {self.run.checkpoint}" if self.run.checkpoint.is_file()
@@ -392,52 +691,71 @@ class Trainer:
                 bar.close()
             for s, h in handlers.items():
                 signal.signal(s, h)
-        if self._stop_signal is None and self.progress() >= 1.0 and tcfg.final_test:
-            result = self.evaluate_split("test", episodes_per_map=tcfg.eval_episodes_per_map)
-            result.save(self.run.eval_dir, "test")
-            scalars = {**scalars, **{f"test/{k}": v for k, v in result.summary.items()}}
-        return scalars
+        if self._stop_signal is None and self.iteration >= total and tcfg.final_test:
+            results = self.evaluate_seeds("test", episodes_per_map=tcfg.eval_episodes_per_map)
+            for i, (run, result) in enumerate(zip(self.runs, results)):
+                result.save(run.eval_dir, "test")
+                rows[i] = {**rows[i], **{f"test/{k}": v for k, v in result.summary.items()}}
+        return rows if self.batched else rows[0]
 
-    def iterate(self) -> dict[str, float]:
-        """One iteration (collect, PPO update(s), curriculum update, log, periodic eval); its scalars."""
+    def iterate(self):
+        """One iteration of every seed; its scalars (one dict; a batched run: one per seed)."""
+        rows = self.iterate_seeds()
+        return rows if self.batched else rows[0]
+
+    def iterate_seeds(self) -> list[dict[str, float]]:
+        """One iteration (collect, PPO update(s), curriculum update, log, periodic eval); each seed's scalars."""
         tcfg = self.cfg.trainer
         total = tcfg.iterations
         fraction = self.progress()
-        self.curriculum.set_progress(fraction)
+        for curriculum in self.curricula:
+            curriculum.set_progress(fraction)
         self.student.set_progress(fraction)
+        if self.antagonist is not None:
+            self.antagonist.set_progress(fraction)
         start = time.perf_counter()
         batch = self.env.collect(self.policy, tcfg.frames_per_env)
         if self.base_env.device.type == "cuda":  # the collection queues its work: wait for it to time it
             torch.cuda.synchronize(self.base_env.device)
         collect_s = time.perf_counter() - start
-        m = self.num_slots
-        student_batch = batch[:m] if self.antagonist is not None else batch
-        scalars = {f"train/{k}": v for k, v in episode_stats(student_batch).items()}
-        scalars.update({f"student/{k}": v for k, v in self.student.update(student_batch).items()})
+        s, k = self.num_seeds, self.num_seeds * self.num_slots
+        student_batch = batch[:k] if self.antagonist is not None else batch
+        rows = [{f"train/{key}": v for key, v in stats.items()} for stats in episode_stats(student_batch, s)]
+        for row, stats in zip(rows, self.student.update(student_batch)):
+            row.update({f"student/{key}": v for key, v in stats.items()})
         if self.antagonist is not None:
-            antagonist_batch = batch[m:]
-            scalars.update({f"antagonist/{k}": v for k, v in episode_stats(antagonist_batch).items()})
-            scalars.update({f"antagonist/{k}": v for k, v in self.antagonist.update(antagonist_batch).items()})
+            antagonist_batch = batch[k:]
+            for row, stats in zip(rows, episode_stats(antagonist_batch, s)):
+                row.update({f"antagonist/{key}": v for key, v in stats.items()})
+            for row, stats in zip(rows, self.antagonist.update(antagonist_batch)):
+                row.update({f"antagonist/{key}": v for key, v in stats.items()})
         update_s = time.perf_counter() - start - collect_s
-        scalars.update({k if "/" in k else f"curriculum/{k}": float(v) for k, v in self.env.end_iteration().items()})
+        for row, logs in zip(rows, self.env.end_iteration()):
+            row.update({key if "/" in key else f"curriculum/{key}": float(v) for key, v in logs.items()})
         curriculum_s = time.perf_counter() - start - collect_s - update_s
         self.iteration += 1
-        self.frames += batch.numel()
+        self.frames += batch.numel() // s
         interval = tcfg.eval_interval
         if interval > 0 and (self.iteration % interval == 0 or self.iteration == total):
-            result = self.evaluate_split("val", tcfg.eval_max_maps, tcfg.eval_episodes_per_map)
-            scalars.update({f"val/{k}": v for k, v in result.summary.items()})
+            for row, result in zip(rows, self.evaluate_seeds("val", tcfg.eval_max_maps, tcfg.eval_episodes_per_map)):
+                row.update({f"val/{key}": v for key, v in result.summary.items()})
         iteration_s = time.perf_counter() - start
         self.wall_time += iteration_s
-        scalars.update({"perf/env_steps_per_s": batch.numel() / collect_s, "perf/iteration_s": iteration_s,
-                        "perf/collect_s": collect_s, "perf/update_s": update_s, "perf/curriculum_s": curriculum_s,
-                        "perf/wall_time_s": self.wall_time})
-        self.logger.log(self.iteration, self.frames, scalars)
+        student_steps = self.iteration * self.num_slots * tcfg.frames_per_env
+        perf = {"perf/env_steps_per_s": batch.numel() / collect_s, "perf/train_steps_per_s": batch.numel() / iteration_s,
+                "perf/iteration_s": iteration_s, "perf/collect_s": collect_s, "perf/update_s": update_s,
+                "perf/curriculum_s": curriculum_s, "perf/wall_time_s": self.wall_time,
+                "perf/student_env_steps": student_steps,
+                "perf/antagonist_env_steps": student_steps if self.antagonist is not None else 0}
+        for row, logger in zip(rows, self.loggers):
+            row.update(perf)
+            logger.log(self.iteration, self.frames, row)
         self._maybe_snapshot()
-        return scalars
+        return rows
 
     def close(self) -> None:
-        self.logger.close()
+        for logger in self.loggers:
+            logger.close()
         self.base_env.close()
         for env in self._eval_envs.values():
             env.close()

@@ -68,10 +68,10 @@ def test_ppo_learns_to_drive_fast():
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
     actor, critic = make_agent_modules(SMALL, Specs)
-    agent = PPOAgent(actor, critic, PPOConfig(lr=1e-2, epochs=2, minibatch_size=N), seed=0)
+    agent = PPOAgent(actor, critic, PPOConfig(lr=1e-2, epochs=2, minibatch_size=N), seeds=(0,))
     before = mean_speed(actor, torch.Generator().manual_seed(7))
     for _ in range(8):
-        stats = agent.update(one_step_batch(actor, gen))
+        stats = agent.update(one_step_batch(actor, gen))[0]
     after = mean_speed(actor, torch.Generator().manual_seed(7))
     assert before == pytest.approx(0.5, abs=0.05)  # the middle of [-1, 2] at initialisation
     assert after > before + 0.5, (before, after)
@@ -83,10 +83,10 @@ def test_critic_loss_falls_on_a_fixed_batch():
     actor, critic = make_agent_modules(SMALL, Specs)
     batch = one_step_batch(actor, torch.Generator().manual_seed(0))
     batch["next", "reward"] = 3 * batch["goal"][..., 1:].cos()  # a function of the observation
-    agent = PPOAgent(actor, critic, PPOConfig(lr=3e-3, epochs=1, minibatch_size=N), seed=0)
-    first = agent.update(batch.clone())["loss_critic"]
+    agent = PPOAgent(actor, critic, PPOConfig(lr=3e-3, epochs=1, minibatch_size=N), seeds=(0,))
+    first = agent.update(batch.clone())[0]["loss_critic"]
     for _ in range(20):
-        last = agent.update(batch.clone())["loss_critic"]
+        last = agent.update(batch.clone())[0]["loss_critic"]
     assert last < 0.5 * first
 
 
@@ -95,7 +95,7 @@ def test_nan_reward_raises_training_diverged():
     actor, critic = make_agent_modules(SMALL, Specs)
     batch = one_step_batch(actor, torch.Generator().manual_seed(0))
     batch["next", "reward"][3] = float("nan")
-    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=N), seed=0, name="student")
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=N), seeds=(0,), name="student")
     weights = [p.clone() for p in actor.parameters()]
     with pytest.raises(TrainingDiverged, match="student: PPO loss is nan"):
         agent.update(batch)
@@ -106,7 +106,7 @@ def test_nan_after_good_minibatches_puts_weights_and_optimiser_back():
     torch.manual_seed(0)
     actor, critic = make_agent_modules(SMALL, Specs)
     gen = torch.Generator().manual_seed(0)
-    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=N // 8, epochs=2), seed=0, name="student")
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=N // 8, epochs=2), seeds=(0,), name="student")
     agent.update(one_step_batch(actor, gen))  # Adam now has moments to restore
     weights = [p.clone() for p in agent.loss.parameters()]
     moments = [v.clone() for state in agent.optimizer.state.values() for v in state.values()]
@@ -123,16 +123,14 @@ def test_state_dict_round_trip_gives_identical_updates():
     def build():
         torch.manual_seed(0)
         actor, critic = make_agent_modules(SMALL, Specs)
-        return PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=2), seed=3)
+        return PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=2), seeds=(3,))
 
     batch = one_step_batch(build().actor, torch.Generator().manual_seed(0))
     a = build()
     a.update(batch.clone())
     b = build()
     b.load_state_dict(a.state_dict())
-    torch.manual_seed(5)  # the TanhNormal entropy is a Monte-Carlo estimate: same draws for both
-    stats_a = a.update(batch.clone())
-    torch.manual_seed(5)
+    stats_a = a.update(batch.clone())  # the entropy is a quadrature: no random draws in an update
     assert stats_a == b.update(batch.clone())
     for pa, pb in zip(a.actor.parameters(), b.actor.parameters()):
         assert torch.equal(pa, pb)
@@ -142,13 +140,13 @@ def test_compiled_update_matches_the_eager_one():
     def build(compile):
         torch.manual_seed(0)
         actor, critic = make_agent_modules(SMALL, Specs)
-        cfg = PPOConfig(minibatch_size=16, epochs=2, entropy_coeff=0.0)  # no Monte-Carlo entropy: no draws
-        return PPOAgent(actor, critic, cfg, seed=3, compile=compile)
+        cfg = PPOConfig(minibatch_size=16, epochs=2)
+        return PPOAgent(actor, critic, cfg, seeds=(3,), compile=compile)
 
     batch = one_step_batch(build(None).actor, torch.Generator().manual_seed(0))
     eager, compiled = build(None), build({"backend": "aot_eager"})  # traced by dynamo + AOTAutograd
     for _ in range(2):
-        stats_eager, stats_compiled = eager.update(batch.clone()), compiled.update(batch.clone())
+        (stats_eager,), (stats_compiled,) = eager.update(batch.clone()), compiled.update(batch.clone())
         assert stats_eager.keys() == stats_compiled.keys()
         assert all(stats_compiled[k] == pytest.approx(v, rel=1e-4, abs=1e-6) for k, v in stats_eager.items())
     for pa, pb in zip(eager.loss.parameters(), compiled.loss.parameters()):
@@ -161,17 +159,20 @@ def test_minibatches_carry_only_what_the_loss_reads():
     batch = one_step_batch(actor, torch.Generator().manual_seed(0))
     batch["task"] = torch.zeros(N, 1, 30, 30, dtype=torch.bool)  # a per-episode extra, as the curriculum adds
     reference = batch.clone()
-    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=1, entropy_coeff=0.0), seed=3)
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=1, entropy_coeff=0.0), seeds=(3,))
     seen = []
-    loss_of = agent._minibatch_loss
-    agent._minibatch_loss = lambda minibatch: seen.append(set(minibatch.keys(True, True))) or loss_of(minibatch)
+    step = agent._minibatch_step
+    agent._minibatch_step = lambda minibatch: seen.append((minibatch.shape, set(minibatch.keys(True, True)))) or step(
+        minibatch)
     agent.update(batch)
     assert len(seen) == N // 16
-    assert seen[0] == {"lidar", "goal", "velocity", "action", "action_log_prob", "advantage", "value_target"}
+    assert seen[0] == (torch.Size([1, 16]),
+                       {"lidar", "goal", "velocity", "action", "action_log_prob", "advantage", "value_target"})
     # on those keys the loss equals ClipPPOLoss's on the whole minibatch (advantages given, none re-estimated)
     with torch.no_grad():
         agent.advantage(reference)
-        flat = reference.reshape(-1)
-        expected = agent._loss_of(flat)["scalars"]
-        got = agent._loss_of(flat.select(*agent.minibatch_keys))["scalars"]
-    torch.testing.assert_close(got, expected)
+        flat = reference.reshape(1, -1)
+        expected = agent.loss(flat)
+        got = agent.loss(flat.select(*agent.minibatch_keys))
+    for key in ("loss_objective", "loss_critic"):
+        torch.testing.assert_close(got[key], expected[key])

@@ -63,7 +63,8 @@ def test_tiny_run_writes_its_artefacts(taskset_path, tmp_path):
     assert scalars["test/episodes"] == 8
     assert (root / "eval" / "test.md").read_text().startswith("Evaluation on split `test`")
     assert sorted(p.name for p in (root / "media").iterdir()) == [
-        "tasks_025.png", "tasks_050.png", "tasks_075.png", "tasks_100.png"]
+        f"tasks_{mark}.{ext}" for mark in ("025", "050", "075", "100") for ext in ("npz", "png")]
+    assert np.load(root / "media" / "tasks_100.npz")["grids"].shape[1:] == (30, 30)
     assert OmegaConf.load(root / "config.yaml").trainer.iterations == 4
     assert "commit" in json.loads((root / "meta.json").read_text())["git"]
     state = torch.load(root / "checkpoints" / "last.pt", weights_only=False)
@@ -154,12 +155,16 @@ def test_wandb_offline_run_is_written_under_the_run_dir(taskset_path, tmp_path, 
     assert offline[0].stat().st_size > 0
 
 
-def test_time_budget_ends_the_run_early_with_its_final_test(taskset_path, tmp_path):
-    trainer, scalars = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "trainer.iterations=1000",
-                                    "trainer.time_budget_s=0.5"))
-    assert 1 <= trainer.iteration < 1000 and trainer.wall_time >= 0.5
-    assert scalars["test/episodes"] == 8
-    assert (tmp_path / "run" / "eval" / "test.json").is_file()
+def test_time_budget_stops_the_run_unfinished_and_resume_finishes_it(taskset_path, tmp_path):
+    """Wall time stops a run (checkpoint, no final test) but never moves its schedules: those follow iterations."""
+    trainer, scalars = run(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", "trainer.iterations=6",
+                                    "trainer.time_budget_s=0.01", "ppo.anneal_lr=true"))
+    assert trainer.iteration == 1 and not trainer.finished and "test/episodes" not in scalars
+    assert not (tmp_path / "run" / "eval" / "test.json").exists()
+    assert scalars["student/lr"] == pytest.approx(3e-4)  # progress 0 at the first iteration, whatever its wall time
+    resumed, scalars = run(compose([f"resume={tmp_path / 'run'}"]), until=3)
+    assert resumed.iteration == 2  # the budget is spent: one more iteration, then it stops again
+    assert scalars["student/lr"] == pytest.approx(3e-4 * (1 - 1 / 6))
 
 
 @pytest.mark.parametrize("method", ["base_rl", "manual_cl", "clutr", "gcl", "gcl_wo_real", "gcl_wo_task",

@@ -209,7 +209,8 @@ def _bench_train(args) -> int:
     if result.profile:
         print(result.profile)
     r = result
-    print(f"{r.method} on {r.backend} ({r.device}), {r.num_envs} envs, {r.frames_per_iteration:,} frames/iteration, "
+    seeds = f"{r.seeds} seeds, " if r.seeds > 1 else ""
+    print(f"{r.method} on {r.backend} ({r.device}), {seeds}{r.num_envs} envs, {r.frames_per_iteration:,} frames/iteration, "
           f"{r.iterations} timed iterations after {r.warmup_s:.1f} s of warm-up")
     print(f"  per iteration: collect {r.collect_s:.3f} s, update {r.update_s:.3f} s, "
           f"curriculum {r.curriculum_s:.3f} s, total {r.iteration_s:.3f} s")
