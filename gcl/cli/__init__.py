@@ -20,6 +20,7 @@ COMMANDS = {
     "vae": "train the task VAE",
     "bench": "measure environment throughput",
     "render": "draw a scene or animate a rollout",
+    "report": "tables, figures and markdown of an experiment directory (gcl report EXP [--out DIR])",
 }
 
 

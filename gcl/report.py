@@ -1,0 +1,1122 @@
+"""The report of a paper experiment: tables, figures and markdown from an experiment directory.
+
+An experiment directory (``gcl experiment paper`` writes one) holds one run directory
+(:mod:`gcl.runs`) per method and seed, and optionally ``experiment.json``::
+
+    EXP/experiment.json          methods, seeds, preset, overrides, commit, device and the commands
+                                 that ran it ({"argv", "start", "wall_s", "device"} each)
+    EXP/<method>/s<seed>/        a gcl train run: config.yaml, meta.json, metrics.csv,
+                                 eval/test.json, media/tasks_XXX.{png,npz}
+
+:func:`load_experiment` reads it (:class:`Experiment`); :func:`write_report` writes
+``<out>/<name>.md``, ``<out>/<name>.json`` (the numbers of every table) and the figures
+``<out>/<name>/*.png``, linked from the markdown by relative paths, so ``<out>`` can be copied
+as it is (``--out docs`` gives ``docs/results.md`` and ``docs/results/*.png``). The report holds:
+
+* Table II: the test metrics of every method, mean +- std over seeds (sample std, ddof 1) and a
+  95% percentile bootstrap interval of the mean over seeds (:data:`BOOTSTRAP`), beside the
+  paper's numbers (:data:`PAPER_TABLE_II`).
+* Table III: each ablation's test success and GCL's relative gain over it,
+  ``100 (GCL / ablation - 1)`` %, the paper's formula (its gains follow from its successes).
+* "What holds here": each of the paper's orderings (:data:`PAPER_CLAIMS`) checked on the measured
+  means, with a bootstrap interval of the difference; a note when Base RL is near the ceiling
+  (:data:`CEILING_SUCCESS`).
+* Figures: the curriculum progression (shortest path length of the tasks given, paper Fig. 4),
+  validation success (learning curves), both against student env-steps with a seed band
+  (+- one std), GCL's tasks at 25/50/75/100 % of training (paper Fig. 5), and test success by
+  the generator's fill probability (BARN's difficulty).
+* The speed of learning (student env-steps to a common level of validation success), the
+  per-difficulty table, the protocol's facts (student and antagonist env-steps per method, config
+  keys that differ between methods) and the hardware, commit, commands and wall times.
+
+Every error about the directory's contents is a :class:`~gcl.errors.UserError` naming the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+import shlex
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from gcl.errors import UserError
+from gcl.evaluate import METRIC_NAMES
+from gcl.logging import MetricsCSV
+from gcl.runs import RunDir, atomic_open, write_text_atomic
+from gcl.trainer import SNAPSHOT_FRACTIONS
+
+#: the methods of the paper, config name -> the paper's name, in the paper's order
+METHODS: dict[str, str] = {
+    "base_rl": "Base RL", "manual_cl": "Manual CL", "clutr": "CLUTR", "gcl": "GCL",
+    "gcl_wo_real": "GCL w/o real", "gcl_wo_task": "GCL w/o task", "gcl_wo_perf": "GCL w/o performance",
+}
+#: the methods of the paper's Table II and the left panel of its Fig. 4
+MAIN_METHODS = ("base_rl", "manual_cl", "clutr", "gcl")
+#: the ablations of Table III (and, with GCL, the right panel of Fig. 4)
+ABLATIONS = ("gcl_wo_real", "gcl_wo_task", "gcl_wo_perf")
+#: Table II's metrics (keys of :data:`gcl.evaluate.METRIC_NAMES`)
+TABLE_II_METRICS = ("success_rate", "progress", "avg_steps", "avg_reward", "avg_speed", "barn_score")
+#: metrics where lower is better (the paper's down arrow); higher is better for the others
+LOWER_IS_BETTER = frozenset({"avg_steps"})
+#: decimals of a metric in the tables (default 2, as in the paper)
+DIGITS = {"barn_score": 3}
+
+#: the paper's Table II: test metrics, mean and std over three runs
+PAPER_TABLE_II: dict[str, dict[str, tuple[float, float]]] = {
+    "base_rl": {"success_rate": (76.16, 4.47), "progress": (64.06, 2.38), "avg_steps": (36.41, 0.15),
+                "avg_reward": (18.36, 0.84), "avg_speed": (1.97, 0.01)},
+    "manual_cl": {"success_rate": (76.83, 5.02), "progress": (66.17, 2.47), "avg_steps": (36.65, 0.22),
+                  "avg_reward": (19.19, 1.17), "avg_speed": (1.99, 0.00)},
+    "clutr": {"success_rate": (76.67, 2.74), "progress": (66.52, 4.23), "avg_steps": (36.70, 0.28),
+              "avg_reward": (18.39, 0.65), "avg_speed": (1.97, 0.01)},
+    "gcl": {"success_rate": (81.85, 2.51), "progress": (68.89, 2.77), "avg_steps": (36.99, 0.57),
+            "avg_reward": (19.45, 0.77), "avg_speed": (1.94, 0.01)},
+}
+#: the paper's Table III: test success (%) of the ablations (GCL's is Table II's)
+PAPER_ABLATION_SUCCESS: dict[str, float] = {"gcl_wo_real": 76.36, "gcl_wo_task": 79.86, "gcl_wo_perf": 77.69}
+
+
+@dataclasses.dataclass(frozen=True)
+class Claim:
+    """An ordering the paper reports: ``better`` beats ``worse`` on ``metric`` (in its direction)."""
+
+    better: str
+    worse: str
+    metric: str
+    source: str
+
+
+#: the paper's orderings the report checks (Sec. IV-B: GCL has the highest success, progress and reward;
+#: Sec. IV-C: each ablation loses success, real data most, then performance history, then task awareness)
+PAPER_CLAIMS: tuple[Claim, ...] = (
+    *(Claim("gcl", m, "success_rate", "Table II") for m in ("base_rl", "manual_cl", "clutr")),
+    *(Claim("gcl", m, "success_rate", "Table III") for m in ABLATIONS),
+    *(Claim("gcl", m, "progress", "Table II") for m in ("base_rl", "manual_cl", "clutr")),
+    *(Claim("gcl", m, "avg_reward", "Table II") for m in ("base_rl", "manual_cl", "clutr")),
+    Claim("gcl_wo_perf", "gcl_wo_real", "success_rate", "Table III"),
+    Claim("gcl_wo_task", "gcl_wo_perf", "success_rate", "Table III"),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class BootstrapConfig:
+    """The percentile bootstrap over seeds: ``resamples`` draws with replacement, seeded by ``seed``."""
+
+    resamples: int = 10_000
+    level: float = 0.95
+    seed: int = 0
+
+
+BOOTSTRAP = BootstrapConfig()
+#: Base RL's mean test success (%) from which the report says the test maps are near the ceiling
+CEILING_SUCCESS = 90.0
+#: the common level of the learning-speed table: this fraction of the best method's final validation success
+LEARNING_SPEED_FRACTION = 0.8
+#: the curriculum curves are a trailing mean over this fraction of each run's iterations
+SMOOTH_FRACTION = 0.02
+#: the column of cumulative student env-steps (x of the curves); without it: frames / agents per slot
+STUDENT_STEPS = "perf/student_env_steps"
+#: the percentages of training of the task snapshots (media/tasks_XXX.*)
+SNAPSHOT_PERCENTS = tuple(int(round(100 * f)) for f in SNAPSHOT_FRACTIONS)
+#: most tasks per snapshot drawn in the environment figure
+SNAPSHOT_TASKS_SHOWN = 4
+
+_SEED_DIR = re.compile(r"^s(\d+)$")
+
+
+# ---------------------------------------------------------------- loading
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{path}: not a readable JSON file ({exc.__class__.__name__}: {exc})") from None
+
+
+def _read_metrics(path: Path) -> dict[str, np.ndarray]:
+    """``metrics.csv`` as float columns (empty cells NaN), rows in iteration order."""
+    try:
+        rows = MetricsCSV(path).rows
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise UserError(f"{path}: not a readable metrics file ({exc.__class__.__name__}: {exc})") from None
+    columns: dict[str, list[float]] = {}
+    for i, row in enumerate(rows):
+        if None in row or "iteration" not in row:
+            raise UserError(f"{path}: row {i + 2} does not match the header (not a gcl metrics file)")
+        for key, value in row.items():
+            try:
+                columns.setdefault(key, []).append(math.nan if value in ("", None) else float(value))
+            except ValueError:
+                raise UserError(f"{path}: row {i + 2}, column {key!r}: {value!r} is not a number") from None
+    return {k: np.asarray(v, np.float64) for k, v in columns.items()}
+
+
+@dataclasses.dataclass
+class SeedRun:
+    """One run of an experiment (a run directory).
+
+    Attributes:
+        method: the method's directory name (its config name).
+        seed: from the directory name ``s<seed>``.
+        run: the run's paths.
+        config: ``config.yaml`` as a dict.
+        meta: ``meta.json`` (empty when absent).
+        metrics: ``metrics.csv`` columns, ``[iterations]`` float arrays (NaN where not logged).
+        test: ``eval/test.json`` (:class:`gcl.evaluate.EvalResult` JSON), ``None`` until the run finished.
+    """
+
+    method: str
+    seed: int
+    run: RunDir
+    config: dict
+    meta: dict
+    metrics: dict[str, np.ndarray]
+    test: dict | None
+
+    @property
+    def agents_per_slot(self) -> int:
+        return 2 if self.config.get("method", {}).get("antagonist") else 1
+
+    @property
+    def student_steps(self) -> np.ndarray:
+        """``[iterations]`` cumulative student env-steps (``perf/student_env_steps``, else frames / agents)."""
+        if STUDENT_STEPS in self.metrics:
+            return self.metrics[STUDENT_STEPS]
+        return self.metrics.get("frames", np.zeros(0)) / self.agents_per_slot
+
+    def series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(student env-steps, values)`` of the rows where ``key`` was logged (finite)."""
+        y = self.metrics.get(key)
+        if y is None:
+            return np.zeros(0), np.zeros(0)
+        x = self.student_steps
+        keep = np.isfinite(y) & np.isfinite(x)
+        return x[keep], y[keep]
+
+    def final(self, key: str) -> float:
+        """The last logged value of ``key`` (NaN if never logged)."""
+        _, y = self.series(key)
+        return float(y[-1]) if len(y) else math.nan
+
+    def test_metric(self, key: str) -> float:
+        value = (self.test or {}).get("summary", {}).get(key)
+        return math.nan if value is None else float(value)
+
+
+@dataclasses.dataclass
+class Experiment:
+    """An experiment directory read by :func:`load_experiment`.
+
+    Attributes:
+        root: the directory.
+        info: ``experiment.json`` (empty when absent).
+        runs: method -> its runs, by seed.
+        methods: the methods it should hold: ``info["methods"]``, else :data:`METHODS` and any other
+            method found, in that order.
+        seeds: ``info["seeds"]``, else every seed found.
+    """
+
+    root: Path
+    info: dict
+    runs: dict[str, list[SeedRun]]
+    methods: list[str]
+    seeds: list[int]
+
+    def finished(self, method: str) -> list[SeedRun]:
+        """The runs of ``method`` that have their test evaluation."""
+        return [r for r in self.runs.get(method, []) if r.test is not None]
+
+    @property
+    def missing_methods(self) -> list[str]:
+        """Methods with no run at all."""
+        return [m for m in self.methods if not self.runs.get(m)]
+
+    @property
+    def missing_runs(self) -> list[tuple[str, int, str]]:
+        """``(method, seed, why)`` of every expected run that has no test result."""
+        out = []
+        for m in self.methods:
+            have = {r.seed: r for r in self.runs.get(m, [])}
+            for s in self.seeds:
+                if s not in have:
+                    out.append((m, s, "not started"))
+                elif have[s].test is None:
+                    it = int(np.nanmax(have[s].metrics["iteration"])) if len(have[s].metrics.get("iteration", [])) else 0
+                    total = have[s].config.get("trainer", {}).get("iterations", "?")
+                    out.append((m, s, f"unfinished (iteration {it} of {total}, no eval/test.json)"))
+        return out
+
+    def all_runs(self) -> list[SeedRun]:
+        return [r for m in self.runs for r in self.runs[m]]
+
+
+def load_seed_run(method: str, seed: int, path: Path) -> SeedRun:
+    """One run directory of an experiment; malformed files raise :class:`UserError`."""
+    import yaml
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    run = RunDir(path)
+    if not run.config.is_file():
+        raise UserError(f"{path}: not a run directory (no config.yaml)")
+    try:
+        config = OmegaConf.to_container(OmegaConf.load(run.config), resolve=False)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, OmegaConfBaseException) as exc:
+        raise UserError(f"{run.config}: not a readable config ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(config, dict):
+        raise UserError(f"{run.config}: not a gcl config (not a mapping)")
+    meta = _read_json(run.meta) if run.meta.is_file() else {}
+    metrics = _read_metrics(run.metrics) if run.metrics.is_file() else {}
+    test_path = run.eval_dir / "test.json"
+    test = _read_json(test_path) if test_path.is_file() else None
+    if test is not None and not (isinstance(test, dict) and isinstance(test.get("summary"), dict)):
+        raise UserError(f"{test_path}: not a gcl evaluation result (no summary)")
+    return SeedRun(method, seed, run, config, meta if isinstance(meta, dict) else {}, metrics, test)
+
+
+def load_experiment(root: str | Path) -> Experiment:
+    """Read an experiment directory (module docstring).
+
+    Raises :class:`UserError` when ``root`` is not a directory, holds no run ``<method>/s<seed>/``,
+    or a file in it is malformed.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root}: no such experiment directory")
+    info_path = root / "experiment.json"
+    info = _read_json(info_path) if info_path.is_file() else {}
+    if not isinstance(info, dict):
+        raise UserError(f"{info_path}: not an experiment record (not a JSON object)")
+    runs: dict[str, list[SeedRun]] = {}
+    for method_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        seeds = sorted((int(m.group(1)), p) for p in method_dir.iterdir()
+                       if p.is_dir() and (m := _SEED_DIR.match(p.name)))
+        if seeds:
+            runs[method_dir.name] = [load_seed_run(method_dir.name, s, p) for s, p in seeds]
+    if not runs:
+        raise UserError(f"{root}: not an experiment directory (no run directories <method>/s<seed>/ in it; "
+                        f"gcl experiment paper writes them)")
+    methods = [str(m) for m in info.get("methods") or []] or list(METHODS)
+    methods += [m for m in runs if m not in methods]
+    seeds = [int(s) for s in info.get("seeds") or []] or sorted({r.seed for rs in runs.values() for r in rs})
+    return Experiment(root, info, runs, methods, seeds)
+
+
+# ------------------------------------------------------------- statistics
+@dataclasses.dataclass(frozen=True)
+class Stat:
+    """A metric over seeds: mean, sample std (NaN for one seed), bootstrap interval ``[lo, hi]`` of the
+    mean, and ``n`` the seeds with a defined value (NaN values, e.g. Avg. Steps without a success, left out)."""
+
+    mean: float
+    std: float
+    lo: float
+    hi: float
+    n: int
+
+    def to_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in dataclasses.asdict(self).items()}
+
+
+def _finite(values: Iterable[float]) -> np.ndarray:
+    x = np.asarray(list(values), np.float64)
+    return x[np.isfinite(x)]
+
+
+def bootstrap_mean_interval(values: Iterable[float], config: BootstrapConfig = BOOTSTRAP) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of ``values`` (NaNs dropped; ``(nan, nan)`` if none)."""
+    x = _finite(values)
+    if len(x) == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(config.seed)
+    means = x[rng.integers(0, len(x), size=(config.resamples, len(x)))].mean(1)
+    tail = 50.0 * (1.0 - config.level)
+    lo, hi = np.percentile(means, [tail, 100.0 - tail])
+    return float(lo), float(hi)
+
+
+def bootstrap_difference_interval(a: Iterable[float], b: Iterable[float],
+                                  config: BootstrapConfig = BOOTSTRAP) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``mean(a) - mean(b)``, the two resampled independently."""
+    a, b = _finite(a), _finite(b)
+    if len(a) == 0 or len(b) == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(config.seed)
+    diff = (a[rng.integers(0, len(a), size=(config.resamples, len(a)))].mean(1)
+            - b[rng.integers(0, len(b), size=(config.resamples, len(b)))].mean(1))
+    tail = 50.0 * (1.0 - config.level)
+    lo, hi = np.percentile(diff, [tail, 100.0 - tail])
+    return float(lo), float(hi)
+
+
+def seed_stat(values: Iterable[float], config: BootstrapConfig = BOOTSTRAP) -> Stat:
+    """:class:`Stat` of per-seed values."""
+    x = _finite(values)
+    if len(x) == 0:
+        return Stat(math.nan, math.nan, math.nan, math.nan, 0)
+    lo, hi = bootstrap_mean_interval(x, config)
+    return Stat(float(x.mean()), float(x.std(ddof=1)) if len(x) > 1 else math.nan, lo, hi, len(x))
+
+
+def relative_gain(gcl: float, other: float) -> float:
+    """GCL's gain over ``other`` as the paper's Table III gives it: ``100 (gcl / other - 1)`` %."""
+    return 100.0 * (gcl / other - 1.0) if other > 0 else math.nan
+
+
+# ----------------------------------------------------------------- tables
+def table_ii(exp: Experiment) -> dict[str, dict[str, Stat]]:
+    """method -> metric -> :class:`Stat` of the test metrics over the finished seeds (:data:`TABLE_II_METRICS`)."""
+    return {m: {k: seed_stat(r.test_metric(k) for r in exp.finished(m)) for k in TABLE_II_METRICS}
+            for m in exp.methods if exp.finished(m)}
+
+
+def table_iii(exp: Experiment) -> list[dict]:
+    """One row per ablation and GCL: ``method``, ``success`` (:class:`Stat` or None), ``gain`` (GCL's
+    relative gain over it, %), and the paper's ``paper_success``, ``paper_gain``."""
+    gcl = seed_stat(r.test_metric("success_rate") for r in exp.finished("gcl"))
+    paper_gcl = PAPER_TABLE_II["gcl"]["success_rate"][0]
+    rows = []
+    for m in ABLATIONS:
+        runs = exp.finished(m)
+        success = seed_stat(r.test_metric("success_rate") for r in runs) if runs else None
+        paper = PAPER_ABLATION_SUCCESS[m]
+        rows.append({"method": m, "success": success,
+                     "gain": relative_gain(gcl.mean, success.mean) if success and gcl.n else math.nan,
+                     "paper_success": paper, "paper_gain": relative_gain(paper_gcl, paper)})
+    rows.append({"method": "gcl", "success": gcl if gcl.n else None, "gain": math.nan,
+                 "paper_success": paper_gcl, "paper_gain": math.nan})
+    return rows
+
+
+def paper_value(method: str, metric: str) -> float:
+    """The paper's mean of ``metric`` for ``method`` (NaN where the paper has none)."""
+    if method in PAPER_TABLE_II and metric in PAPER_TABLE_II[method]:
+        return PAPER_TABLE_II[method][metric][0]
+    if metric == "success_rate" and method in PAPER_ABLATION_SUCCESS:
+        return PAPER_ABLATION_SUCCESS[method]
+    return math.nan
+
+
+@dataclasses.dataclass(frozen=True)
+class ClaimResult:
+    """A :class:`Claim` measured: ``ours`` / ``paper`` are the two methods' means ``(better, worse)``;
+    ``advantage`` is better's lead in the metric's good direction, ``interval`` its bootstrap interval;
+    ``verdict`` one of ``holds``, ``holds in the mean only``, ``does not hold``, ``not measured``."""
+
+    claim: Claim
+    ours: tuple[float, float]
+    paper: tuple[float, float]
+    advantage: float
+    interval: tuple[float, float]
+    seeds: tuple[int, int]
+    verdict: str
+
+    def to_dict(self) -> dict:
+        clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v
+        return {**dataclasses.asdict(self.claim), "ours": [clean(v) for v in self.ours],
+                "paper": [clean(v) for v in self.paper], "advantage": clean(self.advantage),
+                "interval": [clean(v) for v in self.interval], "seeds": list(self.seeds), "verdict": self.verdict}
+
+
+def check_claim(exp: Experiment, claim: Claim, config: BootstrapConfig = BOOTSTRAP) -> ClaimResult:
+    """Does ``claim`` hold on the measured test results?
+
+    ``holds`` when the better method leads and the bootstrap interval of the lead lies above 0;
+    ``holds in the mean only`` when it leads but the interval reaches 0 or there are too few seeds
+    for one (fewer than 2 of either); ``does not hold`` when it does not lead; ``not measured``
+    when either method has no finished run.
+    """
+    a = _finite(r.test_metric(claim.metric) for r in exp.finished(claim.better))
+    b = _finite(r.test_metric(claim.metric) for r in exp.finished(claim.worse))
+    paper = (paper_value(claim.better, claim.metric), paper_value(claim.worse, claim.metric))
+    if len(a) == 0 or len(b) == 0:
+        return ClaimResult(claim, (math.nan, math.nan), paper, math.nan, (math.nan, math.nan),
+                           (len(a), len(b)), "not measured")
+    sign = -1.0 if claim.metric in LOWER_IS_BETTER else 1.0
+    advantage = sign * (a.mean() - b.mean())
+    lo, hi = sorted(sign * v for v in bootstrap_difference_interval(a, b, config))
+    if advantage <= 0:
+        verdict = "does not hold"
+    elif min(len(a), len(b)) >= 2 and lo > 0:
+        verdict = "holds"
+    else:
+        verdict = "holds in the mean only"
+    return ClaimResult(claim, (float(a.mean()), float(b.mean())), paper, float(advantage), (lo, hi),
+                       (len(a), len(b)), verdict)
+
+
+def by_difficulty(exp: Experiment, metric: str = "success_rate") -> dict[str, dict[str, Stat]]:
+    """method -> fill probability ``p`` (the test result's ``by_fill_prob`` keys, in order of ``p``) ->
+    :class:`Stat` of ``metric`` over seeds. Empty for maps without a fill probability (imported worlds)."""
+    out = {}
+    for m in exp.methods:
+        per_p: dict[str, list[float]] = {}
+        for r in exp.finished(m):
+            for p, summary in (r.test.get("by_fill_prob") or {}).items():
+                value = summary.get(metric)
+                per_p.setdefault(p, []).append(math.nan if value is None else float(value))
+        if per_p:
+            out[m] = {p: seed_stat(per_p[p]) for p in sorted(per_p, key=float)}
+    return out
+
+
+def steps_to_level(run: SeedRun, level: float, key: str = "val/success_rate") -> float:
+    """The first student env-step count at which ``key`` reached ``level`` (NaN if it never did)."""
+    x, y = run.series(key)
+    hit = np.nonzero(y >= level)[0]
+    return float(x[hit[0]]) if len(hit) else math.nan
+
+
+def learning_speed(exp: Experiment, fraction: float = LEARNING_SPEED_FRACTION) -> dict:
+    """Student env-steps to a common level of validation success.
+
+    The level is ``fraction`` of the highest final validation success among the methods (mean over
+    seeds of each run's last ``val/success_rate``). Returns ``{"level": %, "methods": {method:
+    {"final": Stat, "steps": Stat of the seeds that reached it, "reached": k, "runs": n,
+    "at": {25|50|75|100: mean val success at that % of the budget}}}}``.
+    """
+    finals = {m: seed_stat(r.final("val/success_rate") for r in exp.runs.get(m, [])) for m in exp.methods}
+    best = max((s.mean for s in finals.values() if s.n), default=math.nan)
+    level = fraction * best if math.isfinite(best) and best > 0 else math.nan
+    out = {}
+    for m in exp.methods:
+        runs = exp.runs.get(m, [])
+        if not runs or not finals[m].n:
+            continue
+        steps = [steps_to_level(r, level) for r in runs] if math.isfinite(level) else []
+        at = {}
+        for pct in SNAPSHOT_PERCENTS:
+            vals = []
+            for r in runs:
+                x, y = r.series("val/success_rate")
+                if len(x):
+                    cut = np.nonzero(x <= x[-1] * pct / 100.0 + 1e-9)[0]
+                    vals.append(y[cut[-1]] if len(cut) else math.nan)
+            at[pct] = seed_stat(vals).mean
+        out[m] = {"final": finals[m], "steps": seed_stat(steps), "reached": int(np.isfinite(steps).sum()),
+                  "runs": len(runs), "at": at}
+    return {"level": level, "methods": out}
+
+
+def budget(exp: Experiment) -> dict[str, dict]:
+    """method -> ``student`` / ``antagonist`` env-steps (:class:`Stat` of each run's total), ``wall_s``
+    (training wall time per run, ``perf/wall_time_s``), ``iterations``; over the finished runs (all runs
+    of a method none of whose runs finished)."""
+    out = {}
+    for m in exp.methods:
+        runs = exp.finished(m) or exp.runs.get(m, [])
+        if not runs:
+            continue
+        last = lambda r, arr: float(arr[-1]) if len(arr) else math.nan
+        student = [last(r, r.student_steps) for r in runs]
+        frames = [last(r, r.metrics.get("frames", np.zeros(0))) for r in runs]
+        out[m] = {"student": seed_stat(student), "antagonist": seed_stat(np.subtract(frames, student)),
+                  "wall_s": seed_stat(r.final("perf/wall_time_s") for r in runs),
+                  "iterations": seed_stat(last(r, r.metrics.get("iteration", np.zeros(0))) for r in runs)}
+    return out
+
+
+#: config keys that name a run rather than set it up (left out of the comparison between methods)
+_RUN_KEYS = ("seed", "run_dir", "runs_root", "resume", "method", "logger")
+
+
+def _flatten(d: Mapping, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = json.dumps(v, sort_keys=True) if isinstance(v, (list, dict)) else v
+    return out
+
+
+def config_differences(exp: Experiment) -> dict[str, dict[str, list]]:
+    """Config keys outside ``method`` (and the run's own name, seed and logger) whose value differs
+    between runs: key -> method -> the values its runs used. Empty when every method trained alike."""
+    flat = {(r.method, r.seed): _flatten({k: v for k, v in r.config.items() if k not in _RUN_KEYS})
+            for r in exp.all_runs()}
+    keys = sorted({k for f in flat.values() for k in f})
+    out = {}
+    for key in keys:
+        values = {repr(f.get(key)) for f in flat.values()}
+        if len(values) > 1:
+            per_method: dict[str, list] = {}
+            for (m, _), f in flat.items():
+                if f.get(key) not in per_method.setdefault(m, []):
+                    per_method[m].append(f.get(key))
+            out[key] = per_method
+    return out
+
+
+# ------------------------------------------------------------- provenance
+def _unique(values: Iterable) -> list:
+    out = []
+    for v in values:
+        if v is not None and v not in out:
+            out.append(v)
+    return out
+
+
+def provenance(exp: Experiment) -> dict:
+    """What made the experiment: ``command`` (first command, shell quoted), ``commands`` (count),
+    ``commits`` / ``dirty`` / ``devices`` / ``hosts`` (unique values over experiment.json and
+    every run's meta.json), ``date`` (the first command's or run's start day)."""
+    info, metas = exp.info, [r.meta for r in exp.all_runs()]
+    commands = [c for c in info.get("commands") or [] if isinstance(c, dict)]
+    commits = _unique([info.get("commit"), *((m.get("git") or {}).get("commit") for m in metas)])
+    devices = _unique([info.get("device"), *(c.get("device") for c in commands), *(m.get("device") for m in metas)])
+    starts = sorted(_unique([*(c.get("start") for c in commands), *(m.get("started") for m in metas)]), key=str)
+    return {
+        "command": shlex.join(str(a) for a in commands[0]["argv"]) if commands and commands[0].get("argv") else None,
+        "commands": len(commands),
+        "commits": commits,
+        "dirty": any((m.get("git") or {}).get("dirty") for m in metas),
+        "devices": devices,
+        "hosts": _unique(m.get("host") for m in metas),
+        "date": str(starts[0])[:10] if starts else None,
+    }
+
+
+def figure_note(prov: dict) -> str:
+    """The line each figure carries: command, commit, card and date."""
+    command = prov["command"] or "gcl train runs"
+    if prov["commands"] > 1:
+        command += f" ({prov['commands']} commands)"
+    commit = ", ".join(c[:10] for c in prov["commits"]) or "commit not recorded"
+    commit += " (dirty)" if prov["dirty"] else ""
+    device = ", ".join(str(d) for d in prov["devices"]) or "device not recorded"
+    return f"{command} | commit {commit} | {device} | {prov['date'] or 'date not recorded'}"
+
+
+# ---------------------------------------------------------------- figures
+def method_color(method: str) -> str:
+    """A fixed colour per method (the same in every figure)."""
+    names = list(METHODS)
+    palette = ["#7f7f7f", "#2ca02c", "#9467bd", "#d62728", "#1f77b4", "#ff7f0e", "#8c564b",
+               "#e377c2", "#17becf", "#bcbd22"]
+    return palette[names.index(method) % len(palette)] if method in names else palette[7 + sum(map(ord, method)) % 3]
+
+
+def method_label(method: str) -> str:
+    return METHODS.get(method, method)
+
+
+def _trailing_mean(y: np.ndarray, window: int) -> np.ndarray:
+    if window <= 1 or len(y) == 0:
+        return y
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    idx = np.arange(1, len(y) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def seed_band(runs: list[SeedRun], key: str, smooth_fraction: float = 0.0):
+    """``(x, mean, std, seeds)`` of ``key`` over ``runs`` against student env-steps, or None without data.
+
+    Each run's logged points are (optionally) a trailing mean over ``smooth_fraction`` of its points;
+    runs logged at different steps are interpolated onto the union of their steps within the range
+    every run covers. ``std`` is 0 with one run.
+    """
+    series = []
+    for r in runs:
+        x, y = r.series(key)
+        if len(x):
+            series.append((x, _trailing_mean(y, max(1, int(round(smooth_fraction * len(y)))))))
+    if not series:
+        return None
+    if all(len(x) == len(series[0][0]) and np.array_equal(x, series[0][0]) for x, _ in series):
+        grid, ys = series[0][0], np.stack([y for _, y in series])
+    else:
+        lo, hi = max(x[0] for x, _ in series), min(x[-1] for x, _ in series)
+        grid = np.unique(np.concatenate([x for x, _ in series]))
+        grid = grid[(grid >= lo) & (grid <= hi)]
+        if len(grid) == 0:
+            return None
+        ys = np.stack([np.interp(grid, x, y) for x, y in series])
+    std = ys.std(0, ddof=1) if len(ys) > 1 else np.zeros(len(grid))
+    return grid, ys.mean(0), std, len(ys)
+
+
+def _new_figure(width: float, height: float):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=110, layout="constrained")
+
+
+def _save(fig, path: Path, note: str) -> Path:
+    fig.text(0.005, 0.002, note, fontsize=6, color="#555555", ha="left", va="bottom")
+    fig.get_layout_engine().set(h_pad=0.12)
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format="png")
+    return path
+
+
+def _panels(exp: Experiment) -> list[tuple[str, list[str]]]:
+    """The two panels of the paper's Fig. 4: the main comparison, and GCL with its ablations
+    (methods outside both go with the main comparison)."""
+    others = [m for m in exp.methods if m not in MAIN_METHODS and m not in ABLATIONS]
+    main = [m for m in exp.methods if m in MAIN_METHODS] + others
+    ablation = [m for m in ("gcl", *ABLATIONS) if m in exp.methods]
+    return [(title, ms) for title, ms in (("Main comparison", main), ("Ablations", ablation))
+            if any(exp.runs.get(m) for m in ms)]
+
+
+def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str, smooth_fraction: float = 0.0,
+                scale: float = 1.0) -> Path | None:
+    """One panel per :func:`_panels` group: ``key`` against student env-steps, per method the seed
+    mean and a +- one std band (:func:`seed_band`). None when no run logged ``key``."""
+    panels = [(t, [(m, seed_band(exp.runs.get(m, []), key, smooth_fraction)) for m in ms])
+              for t, ms in _panels(exp)]
+    panels = [(t, [(m, b) for m, b in bands if b is not None]) for t, bands in panels]
+    panels = [(t, bands) for t, bands in panels if bands]
+    if not panels:
+        return None
+    fig = _new_figure(5.2 * len(panels), 3.8)
+    axes = fig.subplots(1, len(panels), squeeze=False, sharey=True)[0]
+    for ax, (title, bands) in zip(axes, panels):
+        for m, (x, mean, std, n) in bands:
+            color = method_color(m)
+            ax.plot(x, mean * scale, color=color, lw=1.6, marker="o" if len(x) < 20 else None, ms=3,
+                    label=f"{method_label(m)} ({n} seeds)")
+            ax.fill_between(x, (mean - std) * scale, (mean + std) * scale, color=color, alpha=0.18, lw=0)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("student env-steps")
+        ax.grid(alpha=0.3, lw=0.5)
+        ax.legend(fontsize=7, loc="best")
+    axes[0].set_ylabel(ylabel)
+    return _save(fig, path, note)
+
+
+def _snapshot(run: SeedRun, pct: int) -> tuple[str, Any] | None:
+    """``("grids", [k, 30, 30] bool)`` from media/tasks_XXX.npz, else ``("png", image)``, else None."""
+    npz = run.run.media / f"tasks_{pct:03d}.npz"
+    png = run.run.media / f"tasks_{pct:03d}.png"
+    if npz.is_file():
+        try:
+            with np.load(npz) as data:
+                grids = np.asarray(data["grids"], dtype=bool)
+        except (OSError, ValueError, KeyError) as exc:
+            raise UserError(f"{npz}: not a task snapshot ({exc.__class__.__name__}: {exc})") from None
+        if grids.ndim != 3 or grids.shape[1:] != (30, 30):
+            raise UserError(f"{npz}: grids has shape {list(grids.shape)}, expected [k, 30, 30]")
+        return "grids", grids
+    if png.is_file():
+        import matplotlib.image
+
+        return "png", matplotlib.image.imread(png)
+    return None
+
+
+def draw_environments(run: SeedRun, path: Path, note: str, tasks_shown: int = SNAPSHOT_TASKS_SHOWN) -> dict | None:
+    """The paper's Fig. 5 (left): the tasks ``run`` trained on at 25/50/75/100 % of training, one row each.
+
+    From ``media/tasks_XXX.npz`` each task is drawn by :func:`barn_nav.maps.render.draw_task` with its
+    shortest path, and the row is titled with the tasks' mean shortest path length and obstacle
+    density; a run without the npz files shows its ``tasks_XXX.png`` pictures instead. Returns
+    ``{"path", "source": "grids"|"png", "rows": {pct: {"path_length", "density", "tasks"}}}`` or None
+    when the run has no snapshot.
+    """
+    snaps = [(pct, s) for pct in SNAPSHOT_PERCENTS if (s := _snapshot(run, pct)) is not None]
+    if not snaps:
+        return None
+    source = "grids" if all(kind == "grids" for _, (kind, _) in snaps) else "png"
+    rows = {}
+    if source == "grids":
+        import torch
+
+        from barn_nav.maps.paths import shortest_paths
+        from barn_nav.maps.render import draw_task
+        from gcl.curriculum.methods import interior_density
+
+        cols = max(1, min(tasks_shown, max(len(g) for _, (_, g) in snaps)))
+        fig = _new_figure(2.0 * cols, 2.5 * len(snaps) + 0.3)
+        axes = fig.subplots(len(snaps), cols, squeeze=False)
+        for row, (pct, (_, grids)) in zip(axes, snaps):
+            grids = grids[:cols]
+            lengths, paths = shortest_paths(grids)
+            density = interior_density(torch.as_tensor(grids)).numpy()
+            finite = lengths[np.isfinite(lengths)]
+            rows[pct] = {"tasks": int(len(grids)), "path_length": float(finite.mean()) if len(finite) else None,
+                         "density": float(density.mean())}
+            for i, ax in enumerate(row):
+                if i < len(grids):
+                    draw_task(grids[i], ax=ax, path=paths[i])
+                    if ax.get_legend() is not None:
+                        ax.get_legend().remove()
+                    ax.set_title(f"path {lengths[i]:.1f} m, density {density[i]:.2f}", fontsize=7)
+                ax.set_axis_off()
+            row[0].text(-0.08, 0.5, f"{pct}%", transform=row[0].transAxes, rotation=90, ha="right", va="center",
+                        fontsize=11, weight="bold")
+    else:
+        fig = _new_figure(8.0, 2.6 * len(snaps) + 0.3)
+        axes = fig.subplots(len(snaps), 1, squeeze=False)[:, 0]
+        for ax, (pct, (kind, image)) in zip(axes, snaps):
+            if kind == "png":
+                ax.imshow(image)
+            ax.set_title(f"{pct}% of training", fontsize=9)
+            ax.set_axis_off()
+            rows[pct] = {"tasks": None, "path_length": None, "density": None}
+    fig.suptitle(f"Tasks {method_label(run.method)} trained on (seed {run.seed})", fontsize=10)
+    return {"path": _save(fig, path, note), "source": source, "rows": rows}
+
+
+def draw_difficulty(exp: Experiment, table: dict[str, dict[str, Stat]], path: Path, note: str) -> Path | None:
+    """Test success against the generator's fill probability, per method (seed mean, +- std bars)."""
+    panels = [(t, [m for m in ms if m in table]) for t, ms in _panels(exp)]
+    panels = [(t, ms) for t, ms in panels if ms]
+    if not panels:
+        return None
+    fig = _new_figure(5.2 * len(panels), 3.6)
+    axes = fig.subplots(1, len(panels), squeeze=False, sharey=True)[0]
+    for ax, (title, ms) in zip(axes, panels):
+        for i, m in enumerate(ms):
+            ps = list(table[m])
+            x = np.asarray([float(p) for p in ps]) + (i - (len(ms) - 1) / 2) * 0.004
+            mean = np.asarray([table[m][p].mean for p in ps])
+            std = np.nan_to_num(np.asarray([table[m][p].std for p in ps]))
+            ax.errorbar(x, mean, yerr=std, color=method_color(m), marker="o", ms=3.5, lw=1.3, capsize=2,
+                        label=method_label(m))
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("generator fill probability p (denser ->)")
+        ax.grid(alpha=0.3, lw=0.5)
+        ax.legend(fontsize=7, loc="best")
+    axes[0].set_ylabel("test success (%)")
+    return _save(fig, path, note)
+
+
+# --------------------------------------------------------------- markdown
+def _num(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _signed(value: float, digits: int = 2) -> str:
+    return "-" if not math.isfinite(value) else f"{value:+.{digits}f}"
+
+
+def _stat_cell(stat: Stat | None, digits: int = 2, seeds: int | None = None, interval: bool = True) -> str:
+    """``mean ± std [lo, hi]`` (``mean`` alone for one seed), ``(k of n seeds)`` when values are missing."""
+    if stat is None or stat.n == 0:
+        return "-"
+    cell = _num(stat.mean, digits)
+    if stat.n > 1:
+        cell += f" ± {_num(stat.std, digits)}"
+        if interval:
+            cell += f" [{_num(stat.lo, digits)}, {_num(stat.hi, digits)}]"
+    if seeds is not None and stat.n < seeds:
+        cell += f" ({stat.n} of {seeds} seeds)"
+    return cell
+
+
+def _table(header: list[str], rows: list[list[str]], align: str | None = None) -> list[str]:
+    align = align or "l" + "r" * (len(header) - 1)
+    marks = {"l": "---", "r": "---:"}
+    return ["| " + " | ".join(header) + " |", "|" + "|".join(marks[a] for a in align) + "|",
+            *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _steps(value: float) -> str:
+    if not math.isfinite(value):
+        return "-"
+    return f"{value / 1e6:.2f} M" if value >= 1e6 else f"{value:,.0f}"
+
+
+def _arrow(metric: str) -> str:
+    return "↓" if metric in LOWER_IS_BETTER else "↑"
+
+
+def _claim_line(res: ClaimResult) -> str:
+    c = res.claim
+    metric = METRIC_NAMES[c.metric]
+    d = DIGITS.get(c.metric, 2)
+    head = f"{method_label(c.better)} > {method_label(c.worse)} on {metric} ({c.source})"
+    paper = (f"paper {_num(res.paper[0], d)} vs {_num(res.paper[1], d)}"
+             if all(math.isfinite(v) for v in res.paper) else "paper: not reported")
+    if res.verdict == "not measured":
+        missing = [method_label(m) for m, n in zip((c.better, c.worse), res.seeds) if n == 0]
+        return f"- **not measured**: {head}: no finished run of {', '.join(missing)}; {paper}."
+    interval = (f", 95% interval of the lead [{_signed(res.interval[0], d)}, {_signed(res.interval[1], d)}]"
+                if min(res.seeds) >= 2 else f" (seeds {res.seeds[0]} and {res.seeds[1]}: too few for an interval)")
+    return (f"- **{res.verdict}**: {head}: here {_num(res.ours[0], d)} vs {_num(res.ours[1], d)} "
+            f"(lead {_signed(res.advantage, d)}{interval}); {paper}.")
+
+
+def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None], title: str) -> str:
+    """The report's markdown from :func:`compute_report`'s ``data`` and the figures' relative links."""
+    prov, seeds = data["provenance"], len(exp.seeds)
+    t2: dict[str, dict[str, Stat]] = data["table_ii"]
+    lines = [f"# {title}", "",
+             f"Made by `gcl report` from `{exp.root}`: {len(exp.all_runs())} runs of {len(exp.methods)} methods, "
+             f"seeds {', '.join(map(str, exp.seeds))}. Experiment: `{prov['command'] or 'not recorded'}`; "
+             f"commit {', '.join(c[:12] for c in prov['commits']) or 'not recorded'}"
+             f"{' (dirty working tree)' if prov['dirty'] else ''}; "
+             f"device {', '.join(map(str, prov['devices'])) or 'not recorded'}; {prov['date'] or ''}.", ""]
+    if exp.missing_methods or exp.missing_runs:
+        lines += ["**Missing:** " + "; ".join(
+            [*(f"{method_label(m)}: not run" for m in exp.missing_methods),
+             *(f"{method_label(m)} seed {s}: {why}" for m, s, why in exp.missing_runs
+               if m not in exp.missing_methods)]) + ".", ""]
+
+    # protocol facts
+    lines += ["## Protocol (measured)", "",
+              "Env-steps per run (mean over its runs; the antagonist's are extra and not part of the "
+              "student's budget), training iterations and training wall time per run:", ""]
+    rows = []
+    for m in exp.methods:
+        b = data["budget"].get(m)
+        if b is None:
+            rows.append([method_label(m), "not run", "-", "-", "-"])
+            continue
+        spread = "" if b["student"].n < 2 or not b["student"].std else f" (± {_steps(b['student'].std)})"
+        rows.append([method_label(m), _steps(b["student"].mean) + spread, _steps(b["antagonist"].mean),
+                     _num(b["iterations"].mean, 0), _num(b["wall_s"].mean, 1)])
+    lines += _table(["Method", "Student env-steps", "Antagonist env-steps", "Iterations", "Wall time (s)"], rows)
+    students = {round(b["student"].mean) for b in data["budget"].values() if b["student"].n}
+    lines += ["", "Every method got the same student env-steps." if len(students) == 1 else
+              "**The methods did not all get the same student env-steps** (see the table).", ""]
+    diffs = data["config_differences"]
+    if diffs:
+        lines += ["Config keys outside `method` that differ between runs:", ""]
+        lines += _table(["Key", "Values by method"],
+                        [[f"`{k}`", "; ".join(f"{method_label(m)}: {', '.join(map(str, v))}" for m, v in per.items())]
+                         for k, per in diffs.items()], "ll")
+    else:
+        lines += ["Every run has the same config outside `method` (and its seed, run directory and logger)."]
+    info = exp.info
+    if info.get("preset") is not None or info.get("overrides"):
+        lines += ["", f"Preset `{info.get('preset')}`, overrides: "
+                  + (", ".join(f"`{o}`" for o in info.get("overrides") or []) or "none") + "."]
+    lines += [""]
+
+    # Table II
+    lines += ["## Table II: test performance", "",
+              "Each method's final policy on the test split. Ours: mean ± std over seeds "
+              f"[{BOOTSTRAP.level:.0%} bootstrap interval of the mean, {BOOTSTRAP.resamples} resamples]; "
+              "paper: mean ± std over three runs (the paper reports no BARN score). "
+              "Avg. Steps counts successful episodes only.", ""]
+    header = ["Method", "Source"] + [f"{METRIC_NAMES[k]} {_arrow(k)}" for k in TABLE_II_METRICS]
+    rows = []
+    for m in exp.methods:
+        if m in t2:
+            ours = [_stat_cell(t2[m][k], DIGITS.get(k, 2), seeds) for k in TABLE_II_METRICS]
+        else:
+            ours = ["not run" if m in exp.missing_methods else "no finished run"] + ["-"] * (len(TABLE_II_METRICS) - 1)
+        rows.append([f"**{method_label(m)}**", "here"] + ours)
+        paper = []
+        for k in TABLE_II_METRICS:
+            if m in PAPER_TABLE_II and k in PAPER_TABLE_II[m]:
+                mean, std = PAPER_TABLE_II[m][k]
+                paper.append(f"{mean:.2f} ± {std:.2f}")
+            else:
+                paper.append(_num(paper_value(m, k)))
+        if any(p != "-" for p in paper):
+            rows.append(["", "paper"] + paper)
+    lines += _table(header, rows, "ll" + "r" * len(TABLE_II_METRICS)) + [""]
+
+    # Table III
+    lines += ["## Table III: ablations", "",
+              "Test success and GCL's relative gain over each ablation, 100 (GCL / ablation − 1) %, as in the paper.", ""]
+    rows = []
+    for row in data["table_iii"]:
+        rows.append([method_label(row["method"]), _stat_cell(row["success"], 2, seeds) if row["success"] else
+                     ("not run" if row["method"] in exp.missing_methods else "no finished run"),
+                     _signed(row["gain"]) if row["method"] != "gcl" else "–",
+                     _num(row["paper_success"]), _signed(row["paper_gain"]) if row["method"] != "gcl" else "–"])
+    lines += _table(["Method", "Success here (%)", "Gain here (%)", "Success paper (%)", "Gain paper (%)"],
+                    rows) + [""]
+
+    # what holds
+    claims: list[ClaimResult] = data["claims"]
+    measured = [c for c in claims if c.verdict != "not measured"]
+    lines += ["## What holds here", "",
+              f"The paper's orderings, checked on the test results. A lead **holds** when its "
+              f"{BOOTSTRAP.level:.0%} bootstrap interval over seeds lies above 0, **holds in the mean only** when the "
+              f"mean leads but the interval reaches 0 (within seed-to-seed variation).", "",
+              f"{sum(c.verdict == 'holds' for c in measured)} of {len(measured)} measured orderings hold, "
+              f"{sum(c.verdict == 'holds in the mean only' for c in measured)} hold in the mean only, "
+              f"{sum(c.verdict == 'does not hold' for c in measured)} do not hold"
+              + (f"; {len(claims) - len(measured)} could not be measured." if len(measured) < len(claims) else "."), ""]
+    lines += [_claim_line(c) for c in claims] + [""]
+    ceiling = data["ceiling"]
+    if ceiling is not None:
+        lines += [ceiling, ""]
+
+    # figures
+    def image(key: str, alt: str) -> list[str]:
+        return [f"![{alt}]({figures[key]})", ""] if figures.get(key) else ["(no data for this figure)", ""]
+
+    lines += ["## Curriculum progression (paper Fig. 4)", "",
+              "Mean shortest path length (m) of the tasks given to the student in each iteration (a sample of "
+              f"them), a trailing mean over {SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
+              "mean over seeds, band: ± one std.", ""] + image("curriculum", "curriculum progression")
+    lines += ["## Learning curves", "",
+              "Validation success (%) against student env-steps; line: mean over seeds, band: ± one std.", ""]
+    lines += image("learning_curves", "learning curves")
+
+    speed = data["learning_speed"]
+    lines += ["## Speed of learning", ""]
+    if speed["methods"] and not math.isfinite(speed["level"]):
+        lines += ["No method's validation success rose above 0: no common level to reach.", ""]
+    elif speed["methods"]:
+        level = speed["level"]
+        lines += [f"Student env-steps until validation success first reached {_num(level, 1)}% "
+                  f"({LEARNING_SPEED_FRACTION:.0%} of the best method's final validation success), mean over the "
+                  "seeds that reached it; and the mean validation success at each share of the budget.", ""]
+        rows = []
+        for m, s in speed["methods"].items():
+            rows.append([method_label(m), _steps(s["steps"].mean), f"{s['reached']} of {s['runs']}",
+                         *(_num(s["at"][p], 1) for p in SNAPSHOT_PERCENTS)])
+        lines += _table(["Method", "Env-steps to level", "Seeds reaching it",
+                         *(f"Val. success at {p}%" for p in SNAPSHOT_PERCENTS)], rows) + [""]
+    else:
+        lines += ["No run logged a validation success.", ""]
+
+    env = data["environments"]
+    lines += ["## Environments GCL generated (paper Fig. 5)", ""]
+    if env is not None:
+        lines += [f"Tasks {method_label(env['method'])} (seed {env['seed']}) was training on at "
+                  f"{', '.join(f'{p}%' for p in env['rows'])} of training"
+                  + (", with their shortest paths: " + "; ".join(
+                      f"{p}%: mean path {_num(r['path_length'], 2)} m, density {_num(r['density'], 3)}"
+                      for p, r in env["rows"].items()) + "." if env["source"] == "grids" else
+                     " (the run's own pictures: it saved no task grids)."), ""]
+        lines += image("environments", "tasks GCL generated")
+    else:
+        lines += ["No GCL run with task snapshots.", ""]
+
+    diff: dict[str, dict[str, Stat]] = data["by_difficulty"]
+    lines += ["## Per-difficulty breakdown", ""]
+    if diff:
+        ps = sorted({p for per in diff.values() for p in per}, key=float)
+        lines += ["Test success (%) by the generator's fill probability p (BARN's difficulty: denser maps "
+                  "to the right), mean ± std over seeds.", ""]
+        lines += _table(["Method", *(f"p = {p}" for p in ps)],
+                        [[method_label(m), *(_stat_cell(per.get(p), interval=False) for p in ps)]
+                         for m, per in diff.items()]) + [""]
+        lines += image("difficulty", "test success by difficulty")
+    else:
+        lines += ["The test maps carry no fill probability (imported worlds): no breakdown.", ""]
+
+    # hardware
+    lines += ["## Hardware, commit, commands, wall time", ""]
+    lines += [f"- Devices: {', '.join(map(str, prov['devices'])) or 'not recorded'}",
+              f"- Hosts: {', '.join(map(str, prov['hosts'])) or 'not recorded'}",
+              f"- Commit: {', '.join(prov['commits']) or 'not recorded'}"
+              + (" (some runs from a dirty working tree)" if prov["dirty"] else ""),
+              f"- Libraries: " + (", ".join(f"{k} {', '.join(map(str, _unique(r.meta.get(k) for r in exp.all_runs())))}"
+                                         for k in ("gcl", "python", "torch", "torchrl", "tensordict")
+                                         if any(r.meta.get(k) for r in exp.all_runs())) or "not recorded")]
+    commands = [c for c in exp.info.get("commands") or [] if isinstance(c, dict)]
+    total_train = sum(b["wall_s"].mean * b["wall_s"].n for b in data["budget"].values() if b["wall_s"].n)
+    lines += [f"- Training wall time summed over runs (`perf/wall_time_s`): {_num(total_train / 60, 1)} min", ""]
+    if commands:
+        total = sum(float(c.get("wall_s") or 0.0) for c in commands)
+        lines += [f"{len(commands)} command(s), {_num(total / 60, 1)} min of wall time in all:", ""]
+        lines += _table(["#", "Command", "Start", "Wall time (s)", "Device"],
+                        [[str(i + 1), f"`{shlex.join(str(a) for a in c.get('argv') or [])}`", str(c.get("start", "-")),
+                          _num(c.get("wall_s"), 1), str(c.get("device", "-"))] for i, c in enumerate(commands)],
+                        "rllrl") + [""]
+    else:
+        lines += ["No commands recorded (no `experiment.json`).", ""]
+    return "\n".join(lines)
+
+
+def ceiling_note(exp: Experiment, data: dict, threshold: float = CEILING_SUCCESS) -> str | None:
+    """A paragraph when Base RL's mean test success is at least ``threshold`` %: where the methods still
+    differ (the densest maps' success and the env-steps to the common validation level), else None."""
+    base = data["table_ii"].get("base_rl", {}).get("success_rate")
+    if base is None or not base.n or base.mean < threshold:
+        return None
+    text = (f"**Base RL is near the ceiling here:** {base.mean:.2f}% test success (≥ {threshold:.0f}%), so the "
+            "test maps leave little room for a curriculum to help on average. Where the methods still differ:")
+    diff = data["by_difficulty"]
+    if diff:
+        dense = max((p for per in diff.values() for p in per), key=float)
+        text += (f" on the densest maps (p = {dense}, Per-difficulty breakdown) test success is "
+                 + ", ".join(f"{method_label(m)} {per[dense].mean:.1f}%" for m, per in diff.items() if dense in per)
+                 + ";")
+    speed = data["learning_speed"]
+    if speed["methods"] and math.isfinite(speed["level"]):
+        text += (f" to reach {speed['level']:.1f}% validation success (Speed of learning) the students needed "
+                 + ", ".join(f"{method_label(m)} {_steps(s['steps'].mean)}"
+                             + (f" ({s['reached']} of {s['runs']} seeds)" if s["reached"] < s["runs"] else "")
+                             for m, s in speed["methods"].items()) + " student env-steps.")
+    return text
+
+
+def compute_report(exp: Experiment) -> dict:
+    """Every number of the report: ``table_ii``, ``table_iii``, ``claims``, ``by_difficulty``,
+    ``learning_speed``, ``budget``, ``config_differences``, ``provenance``, ``ceiling``."""
+    data = {
+        "table_ii": table_ii(exp), "table_iii": table_iii(exp),
+        "claims": [check_claim(exp, c) for c in PAPER_CLAIMS],
+        "by_difficulty": by_difficulty(exp), "learning_speed": learning_speed(exp),
+        "budget": budget(exp), "config_differences": config_differences(exp), "provenance": provenance(exp),
+    }
+    data["ceiling"] = ceiling_note(exp, data)
+    return data
+
+
+def _jsonable(obj):
+    if isinstance(obj, (Stat, ClaimResult)):
+        return obj.to_dict()
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_report(experiment: str | Path | Experiment, out: str | Path | None = None, name: str = "results",
+                 title: str = "GCL on BARN: the paper's experiment reproduced") -> Path:
+    """Write the report of an experiment directory; returns the markdown's path.
+
+    Args:
+        experiment: the experiment directory (or one already loaded).
+        out: the folder the report goes to (created), default ``<experiment>/report``.
+        name: ``<out>/<name>.md``, ``<out>/<name>.json`` and the figures ``<out>/<name>/{curriculum,
+            learning_curves,environments,difficulty}.png``, linked as ``<name>/<figure>.png``.
+        title: the markdown's heading.
+    """
+    exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
+    if not name or "/" in name or name in (".", ".."):
+        raise UserError(f"report: --name must be a plain file name, got {name!r}")
+    out = Path(out) if out is not None else exp.root / "report"
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a directory")
+    fig_dir = out / name
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    data = compute_report(exp)
+    note = "gcl report of: " + figure_note(data["provenance"])
+    figures: dict[str, Path | None] = {
+        "curriculum": draw_curves(exp, "curriculum/task_path_length", "shortest path length of tasks (m)",
+                                  fig_dir / "curriculum.png", note, SMOOTH_FRACTION),
+        "learning_curves": draw_curves(exp, "val/success_rate", "validation success (%)",
+                                       fig_dir / "learning_curves.png", note),
+        "difficulty": draw_difficulty(exp, data["by_difficulty"], fig_dir / "difficulty.png", note),
+    }
+    gcl_runs = [r for r in exp.runs.get("gcl", [])]
+    env = None
+    for r in gcl_runs:  # the lowest seed with snapshots
+        env = draw_environments(r, fig_dir / "environments.png", note)
+        if env is not None:
+            env = {**env, "method": r.method, "seed": r.seed}
+            break
+    figures["environments"] = env["path"] if env else None
+    data["environments"] = env
+    links = {k: (f"{name}/{p.name}" if p is not None else None) for k, p in figures.items()}
+    md = out / f"{name}.md"
+    write_text_atomic(md, render_markdown(exp, data, links, title) + "\n")
+    summary = {"experiment": str(exp.root), "methods": exp.methods, "seeds": exp.seeds,
+               "missing_methods": exp.missing_methods, "missing_runs": exp.missing_runs,
+               "figures": links, **{k: v for k, v in data.items()}}
+    write_text_atomic(out / f"{name}.json", json.dumps(_jsonable(summary), indent=2) + "\n")
+    return md
