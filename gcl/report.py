@@ -666,8 +666,8 @@ def _panels(exp: Experiment) -> list[tuple[str, list[str]]]:
             if any(exp.runs.get(m) for m in ms)]
 
 
-def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str, smooth_fraction: float = 0.0,
-                scale: float = 1.0) -> Path | None:
+def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str,
+                smooth_fraction: float = 0.0) -> Path | None:
     """One panel per :func:`_panels` group: ``key`` against student env-steps, per method the seed
     mean and a +- one std band (:func:`seed_band`). None when no run logged ``key``."""
     panels = [(t, [(m, seed_band(exp.runs.get(m, []), key, smooth_fraction)) for m in ms])
@@ -681,9 +681,9 @@ def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str, s
     for ax, (title, bands) in zip(axes, panels):
         for m, (x, mean, std, n) in bands:
             color = method_color(m)
-            ax.plot(x, mean * scale, color=color, lw=1.6, marker="o" if len(x) < 20 else None, ms=3,
+            ax.plot(x, mean, color=color, lw=1.6, marker="o" if len(x) < 20 else None, ms=3,
                     label=f"{method_label(m)} ({n} seeds)")
-            ax.fill_between(x, (mean - std) * scale, (mean + std) * scale, color=color, alpha=0.18, lw=0)
+            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.18, lw=0)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("student env-steps")
         ax.grid(alpha=0.3, lw=0.5)
@@ -1103,9 +1103,8 @@ def write_report(experiment: str | Path | Experiment, out: str | Path | None = N
                                        fig_dir / "learning_curves.png", note),
         "difficulty": draw_difficulty(exp, data["by_difficulty"], fig_dir / "difficulty.png", note),
     }
-    gcl_runs = [r for r in exp.runs.get("gcl", [])]
     env = None
-    for r in gcl_runs:  # the lowest seed with snapshots
+    for r in exp.runs.get("gcl", []):  # the lowest seed with snapshots
         env = draw_environments(r, fig_dir / "environments.png", note)
         if env is not None:
             env = {**env, "method": r.method, "seed": r.seed}
