@@ -230,6 +230,11 @@ class Experiment:
         """The runs of ``method`` that have their test evaluation."""
         return [r for r in self.runs.get(method, []) if r.test is not None]
 
+    def reported(self, method: str) -> list[SeedRun]:
+        """The runs the curves, budget and learning speed of ``method`` come from: its finished runs,
+        or all its runs while none has finished."""
+        return self.finished(method) or self.runs.get(method, [])
+
     @property
     def missing_methods(self) -> list[str]:
         """Methods with no run at all."""
@@ -293,8 +298,8 @@ def load_experiment(root: str | Path) -> Experiment:
         raise UserError(f"{info_path}: not an experiment record (not a JSON object)")
     runs: dict[str, list[SeedRun]] = {}
     for method_dir in sorted(p for p in root.iterdir() if p.is_dir()):
-        seeds = sorted((int(m.group(1)), p) for p in method_dir.iterdir()
-                       if p.is_dir() and (m := _SEED_DIR.match(p.name)))
+        seeds = sorted((int(m.group(1)), p) for p in method_dir.iterdir()  # an empty one: not started yet
+                       if p.is_dir() and (m := _SEED_DIR.match(p.name)) and any(p.iterdir()))
         if seeds:
             runs[method_dir.name] = [load_seed_run(method_dir.name, s, p) for s, p in seeds]
     if not runs:
@@ -328,16 +333,24 @@ def _finite(values: Iterable[float]) -> np.ndarray:
     return x[np.isfinite(x)]
 
 
+def _resampled_means(x: np.ndarray, rng: np.random.Generator, resamples: int) -> np.ndarray:
+    """``[resamples]`` means of ``x`` resampled with replacement."""
+    return x[rng.integers(0, len(x), size=(resamples, len(x)))].mean(1)
+
+
+def _percentile_interval(samples: np.ndarray, level: float) -> tuple[float, float]:
+    tail = 50.0 * (1.0 - level)
+    lo, hi = np.percentile(samples, [tail, 100.0 - tail])
+    return float(lo), float(hi)
+
+
 def bootstrap_mean_interval(values: Iterable[float], config: BootstrapConfig = BOOTSTRAP) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean of ``values`` (NaNs dropped; ``(nan, nan)`` if none)."""
     x = _finite(values)
     if len(x) == 0:
         return math.nan, math.nan
     rng = np.random.default_rng(config.seed)
-    means = x[rng.integers(0, len(x), size=(config.resamples, len(x)))].mean(1)
-    tail = 50.0 * (1.0 - config.level)
-    lo, hi = np.percentile(means, [tail, 100.0 - tail])
-    return float(lo), float(hi)
+    return _percentile_interval(_resampled_means(x, rng, config.resamples), config.level)
 
 
 def bootstrap_difference_interval(a: Iterable[float], b: Iterable[float],
@@ -347,11 +360,8 @@ def bootstrap_difference_interval(a: Iterable[float], b: Iterable[float],
     if len(a) == 0 or len(b) == 0:
         return math.nan, math.nan
     rng = np.random.default_rng(config.seed)
-    diff = (a[rng.integers(0, len(a), size=(config.resamples, len(a)))].mean(1)
-            - b[rng.integers(0, len(b), size=(config.resamples, len(b)))].mean(1))
-    tail = 50.0 * (1.0 - config.level)
-    lo, hi = np.percentile(diff, [tail, 100.0 - tail])
-    return float(lo), float(hi)
+    diff = _resampled_means(a, rng, config.resamples) - _resampled_means(b, rng, config.resamples)
+    return _percentile_interval(diff, config.level)
 
 
 def seed_stat(values: Iterable[float], config: BootstrapConfig = BOOTSTRAP) -> Stat:
@@ -480,12 +490,12 @@ def learning_speed(exp: Experiment, fraction: float = LEARNING_SPEED_FRACTION) -
     {"final": Stat, "steps": Stat of the seeds that reached it, "reached": k, "runs": n,
     "at": {25|50|75|100: mean val success at that % of the budget}}}}``.
     """
-    finals = {m: seed_stat(r.final("val/success_rate") for r in exp.runs.get(m, [])) for m in exp.methods}
+    finals = {m: seed_stat(r.final("val/success_rate") for r in exp.reported(m)) for m in exp.methods}
     best = max((s.mean for s in finals.values() if s.n), default=math.nan)
     level = fraction * best if math.isfinite(best) and best > 0 else math.nan
     out = {}
     for m in exp.methods:
-        runs = exp.runs.get(m, [])
+        runs = exp.reported(m)
         if not runs or not finals[m].n:
             continue
         steps = [steps_to_level(r, level) for r in runs] if math.isfinite(level) else []
@@ -505,11 +515,10 @@ def learning_speed(exp: Experiment, fraction: float = LEARNING_SPEED_FRACTION) -
 
 def budget(exp: Experiment) -> dict[str, dict]:
     """method -> ``student`` / ``antagonist`` env-steps (:class:`Stat` of each run's total), ``wall_s``
-    (training wall time per run, ``perf/wall_time_s``), ``iterations``; over the finished runs (all runs
-    of a method none of whose runs finished)."""
+    (training wall time per run, ``perf/wall_time_s``), ``iterations``; over :meth:`Experiment.reported`."""
     out = {}
     for m in exp.methods:
-        runs = exp.finished(m) or exp.runs.get(m, [])
+        runs = exp.reported(m)
         if not runs:
             continue
         last = lambda r, arr: float(arr[-1]) if len(arr) else math.nan
@@ -669,8 +678,9 @@ def _panels(exp: Experiment) -> list[tuple[str, list[str]]]:
 def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str,
                 smooth_fraction: float = 0.0) -> Path | None:
     """One panel per :func:`_panels` group: ``key`` against student env-steps, per method the seed
-    mean and a +- one std band (:func:`seed_band`). None when no run logged ``key``."""
-    panels = [(t, [(m, seed_band(exp.runs.get(m, []), key, smooth_fraction)) for m in ms])
+    mean and a +- one std band (:func:`seed_band`) of :meth:`Experiment.reported`. None when no run
+    logged ``key``."""
+    panels = [(t, [(m, seed_band(exp.reported(m), key, smooth_fraction)) for m in ms])
               for t, ms in _panels(exp)]
     panels = [(t, [(m, b) for m, b in bands if b is not None]) for t, bands in panels]
     panels = [(t, bands) for t, bands in panels if bands]
