@@ -855,10 +855,8 @@ def _claim_line(res: ClaimResult) -> str:
             f"(lead {_signed(res.advantage, d)}{interval}); {paper}.")
 
 
-def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None], title: str) -> str:
-    """The report's markdown from :func:`compute_report`'s ``data`` and the figures' relative links."""
-    prov, seeds = data["provenance"], len(exp.seeds)
-    t2: dict[str, dict[str, Stat]] = data["table_ii"]
+def _md_header(exp: Experiment, data: dict, title: str) -> list[str]:
+    prov = data["provenance"]
     lines = [f"# {title}", "",
              f"Made by `gcl report` from `{exp.root}`: {len(exp.all_runs())} runs of {len(exp.methods)} methods, "
              f"seeds {', '.join(map(str, exp.seeds))}. Experiment: `{prov['command'] or 'not recorded'}`; "
@@ -870,11 +868,13 @@ def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None],
             [*(f"{method_label(m)}: not run" for m in exp.missing_methods),
              *(f"{method_label(m)} seed {s}: {why}" for m, s, why in exp.missing_runs
                if m not in exp.missing_methods)]) + ".", ""]
+    return lines
 
-    # protocol facts
-    lines += ["## Protocol (measured)", "",
-              "Env-steps per run (mean over its runs; the antagonist's are extra and not part of the "
-              "student's budget), training iterations and training wall time per run:", ""]
+
+def _md_protocol(exp: Experiment, data: dict) -> list[str]:
+    lines = ["## Protocol (measured)", "",
+             "Env-steps per run (mean over its runs; the antagonist's are extra and not part of the "
+             "student's budget), training iterations and training wall time per run:", ""]
     rows = []
     for m in exp.methods:
         b = data["budget"].get(m)
@@ -900,19 +900,21 @@ def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None],
     if info.get("preset") is not None or info.get("overrides"):
         lines += ["", f"Preset `{info.get('preset')}`, overrides: "
                   + (", ".join(f"`{o}`" for o in info.get("overrides") or []) or "none") + "."]
-    lines += [""]
+    return lines + [""]
 
-    # Table II
-    lines += ["## Table II: test performance", "",
-              "Each method's final policy on the test split. Ours: mean ± std over seeds "
-              f"[{BOOTSTRAP.level:.0%} bootstrap interval of the mean, {BOOTSTRAP.resamples} resamples]; "
-              "paper: mean ± std over three runs (the paper reports no BARN score). "
-              "Avg. Steps counts successful episodes only.", ""]
+
+def _md_table_ii(exp: Experiment, data: dict) -> list[str]:
+    t2: dict[str, dict[str, Stat]] = data["table_ii"]
+    lines = ["## Table II: test performance", "",
+             "Each method's final policy on the test split. Ours: mean ± std over seeds "
+             f"[{BOOTSTRAP.level:.0%} bootstrap interval of the mean, {BOOTSTRAP.resamples} resamples]; "
+             "paper: mean ± std over three runs (the paper reports no BARN score). "
+             "Avg. Steps counts successful episodes only.", ""]
     header = ["Method", "Source"] + [f"{METRIC_NAMES[k]} {_arrow(k)}" for k in TABLE_II_METRICS]
     rows = []
     for m in exp.methods:
         if m in t2:
-            ours = [_stat_cell(t2[m][k], DIGITS.get(k, 2), seeds) for k in TABLE_II_METRICS]
+            ours = [_stat_cell(t2[m][k], DIGITS.get(k, 2), len(exp.seeds)) for k in TABLE_II_METRICS]
         else:
             ours = ["not run" if m in exp.missing_methods else "no finished run"] + ["-"] * (len(TABLE_II_METRICS) - 1)
         rows.append([f"**{method_label(m)}**", "here"] + ours)
@@ -925,114 +927,129 @@ def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None],
                 paper.append(_num(paper_value(m, k)))
         if any(p != "-" for p in paper):
             rows.append(["", "paper"] + paper)
-    lines += _table(header, rows, "ll" + "r" * len(TABLE_II_METRICS)) + [""]
+    return lines + _table(header, rows, "ll" + "r" * len(TABLE_II_METRICS)) + [""]
 
-    # Table III
-    lines += ["## Table III: ablations", "",
-              "Test success and GCL's relative gain over each ablation, 100 (GCL / ablation − 1) %, as in the paper.", ""]
+
+def _md_table_iii(exp: Experiment, data: dict) -> list[str]:
+    lines = ["## Table III: ablations", "",
+             "Test success and GCL's relative gain over each ablation, 100 (GCL / ablation − 1) %, as in the paper.", ""]
     rows = []
     for row in data["table_iii"]:
-        rows.append([method_label(row["method"]), _stat_cell(row["success"], 2, seeds) if row["success"] else
+        is_gcl = row["method"] == "gcl"
+        rows.append([method_label(row["method"]), _stat_cell(row["success"], 2, len(exp.seeds)) if row["success"] else
                      ("not run" if row["method"] in exp.missing_methods else "no finished run"),
-                     _signed(row["gain"]) if row["method"] != "gcl" else "–",
-                     _num(row["paper_success"]), _signed(row["paper_gain"]) if row["method"] != "gcl" else "–"])
-    lines += _table(["Method", "Success here (%)", "Gain here (%)", "Success paper (%)", "Gain paper (%)"],
-                    rows) + [""]
+                     "–" if is_gcl else _signed(row["gain"]),
+                     _num(row["paper_success"]), "–" if is_gcl else _signed(row["paper_gain"])])
+    return lines + _table(["Method", "Success here (%)", "Gain here (%)", "Success paper (%)", "Gain paper (%)"],
+                          rows) + [""]
 
-    # what holds
+
+def _md_what_holds(data: dict) -> list[str]:
     claims: list[ClaimResult] = data["claims"]
     measured = [c for c in claims if c.verdict != "not measured"]
-    lines += ["## What holds here", "",
-              f"The paper's orderings, checked on the test results. A lead **holds** when its "
-              f"{BOOTSTRAP.level:.0%} bootstrap interval over seeds lies above 0, **holds in the mean only** when the "
-              f"mean leads but the interval reaches 0 (within seed-to-seed variation).", "",
-              f"{sum(c.verdict == 'holds' for c in measured)} of {len(measured)} measured orderings hold, "
-              f"{sum(c.verdict == 'holds in the mean only' for c in measured)} hold in the mean only, "
-              f"{sum(c.verdict == 'does not hold' for c in measured)} do not hold"
-              + (f"; {len(claims) - len(measured)} could not be measured." if len(measured) < len(claims) else "."), ""]
+    lines = ["## What holds here", "",
+             f"The paper's orderings, checked on the test results. A lead **holds** when its "
+             f"{BOOTSTRAP.level:.0%} bootstrap interval over seeds lies above 0, **holds in the mean only** when the "
+             f"mean leads but the interval reaches 0 (within seed-to-seed variation).", "",
+             f"{sum(c.verdict == 'holds' for c in measured)} of {len(measured)} measured orderings hold, "
+             f"{sum(c.verdict == 'holds in the mean only' for c in measured)} hold in the mean only, "
+             f"{sum(c.verdict == 'does not hold' for c in measured)} do not hold"
+             + (f"; {len(claims) - len(measured)} could not be measured." if len(measured) < len(claims) else "."), ""]
     lines += [_claim_line(c) for c in claims] + [""]
-    ceiling = data["ceiling"]
-    if ceiling is not None:
-        lines += [ceiling, ""]
+    if data["ceiling"] is not None:
+        lines += [data["ceiling"], ""]
+    return lines
 
-    # figures
-    def image(key: str, alt: str) -> list[str]:
-        return [f"![{alt}]({figures[key]})", ""] if figures.get(key) else ["(no data for this figure)", ""]
 
-    lines += ["## Curriculum progression (paper Fig. 4)", "",
-              "Mean shortest path length (m) of the tasks given to the student in each iteration (a sample of "
-              f"them), a trailing mean over {SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
-              "mean over seeds, band: ± one std.", ""] + image("curriculum", "curriculum progression")
-    lines += ["## Learning curves", "",
-              "Validation success (%) against student env-steps; line: mean over seeds, band: ± one std.", ""]
-    lines += image("learning_curves", "learning curves")
+def _md_image(figures: dict[str, str | None], key: str, alt: str) -> list[str]:
+    return [f"![{alt}]({figures[key]})", ""] if figures.get(key) else ["(no data for this figure)", ""]
 
+
+def _md_curves(figures: dict[str, str | None]) -> list[str]:
+    return ["## Curriculum progression (paper Fig. 4)", "",
+            "Mean shortest path length (m) of the tasks given to the student in each iteration (a sample of "
+            f"them), a trailing mean over {SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
+            "mean over seeds, band: ± one std.", "", *_md_image(figures, "curriculum", "curriculum progression"),
+            "## Learning curves", "",
+            "Validation success (%) against student env-steps; line: mean over seeds, band: ± one std.", "",
+            *_md_image(figures, "learning_curves", "learning curves")]
+
+
+def _md_learning_speed(data: dict) -> list[str]:
     speed = data["learning_speed"]
-    lines += ["## Speed of learning", ""]
-    if speed["methods"] and not math.isfinite(speed["level"]):
-        lines += ["No method's validation success rose above 0: no common level to reach.", ""]
-    elif speed["methods"]:
-        level = speed["level"]
-        lines += [f"Student env-steps until validation success first reached {_num(level, 1)}% "
-                  f"({LEARNING_SPEED_FRACTION:.0%} of the best method's final validation success), mean over the "
-                  "seeds that reached it; and the mean validation success at each share of the budget.", ""]
-        rows = []
-        for m, s in speed["methods"].items():
-            rows.append([method_label(m), _steps(s["steps"].mean), f"{s['reached']} of {s['runs']}",
-                         *(_num(s["at"][p], 1) for p in SNAPSHOT_PERCENTS)])
-        lines += _table(["Method", "Env-steps to level", "Seeds reaching it",
-                         *(f"Val. success at {p}%" for p in SNAPSHOT_PERCENTS)], rows) + [""]
-    else:
-        lines += ["No run logged a validation success.", ""]
+    lines = ["## Speed of learning", ""]
+    if not speed["methods"]:
+        return lines + ["No run logged a validation success.", ""]
+    if not math.isfinite(speed["level"]):
+        return lines + ["No method's validation success rose above 0: no common level to reach.", ""]
+    lines += [f"Student env-steps until validation success first reached {_num(speed['level'], 1)}% "
+              f"({LEARNING_SPEED_FRACTION:.0%} of the best method's final validation success), mean over the "
+              "seeds that reached it; and the mean validation success at each share of the budget.", ""]
+    rows = [[method_label(m), _steps(s["steps"].mean), f"{s['reached']} of {s['runs']}",
+             *(_num(s["at"][p], 1) for p in SNAPSHOT_PERCENTS)] for m, s in speed["methods"].items()]
+    return lines + _table(["Method", "Env-steps to level", "Seeds reaching it",
+                           *(f"Val. success at {p}%" for p in SNAPSHOT_PERCENTS)], rows) + [""]
 
+
+def _md_environments(data: dict, figures: dict[str, str | None]) -> list[str]:
     env = data["environments"]
-    lines += ["## Environments GCL generated (paper Fig. 5)", ""]
-    if env is not None:
-        lines += [f"Tasks {method_label(env['method'])} (seed {env['seed']}) was training on at "
-                  f"{', '.join(f'{p}%' for p in env['rows'])} of training"
-                  + (", with their shortest paths: " + "; ".join(
-                      f"{p}%: mean path {_num(r['path_length'], 2)} m, density {_num(r['density'], 3)}"
-                      for p, r in env["rows"].items()) + "." if env["source"] == "grids" else
-                     " (the run's own pictures: it saved no task grids)."), ""]
-        lines += image("environments", "tasks GCL generated")
+    lines = ["## Environments GCL generated (paper Fig. 5)", ""]
+    if env is None:
+        return lines + ["No GCL run with task snapshots.", ""]
+    shares = ", ".join(f"{p}%" for p in env["rows"])
+    if env["source"] == "grids":
+        detail = ", with their shortest paths: " + "; ".join(
+            f"{p}%: mean path {_num(r['path_length'], 2)} m, density {_num(r['density'], 3)}"
+            for p, r in env["rows"].items()) + "."
     else:
-        lines += ["No GCL run with task snapshots.", ""]
+        detail = " (the run's own pictures: it saved no task grids)."
+    return lines + [f"Tasks {method_label(env['method'])} (seed {env['seed']}) was training on at {shares} of "
+                    f"training{detail}", "", *_md_image(figures, "environments", "tasks GCL generated")]
 
+
+def _md_difficulty(data: dict, figures: dict[str, str | None]) -> list[str]:
     diff: dict[str, dict[str, Stat]] = data["by_difficulty"]
-    lines += ["## Per-difficulty breakdown", ""]
-    if diff:
-        ps = sorted({p for per in diff.values() for p in per}, key=float)
-        lines += ["Test success (%) by the generator's fill probability p (BARN's difficulty: denser maps "
-                  "to the right), mean ± std over seeds.", ""]
-        lines += _table(["Method", *(f"p = {p}" for p in ps)],
-                        [[method_label(m), *(_stat_cell(per.get(p), interval=False) for p in ps)]
-                         for m, per in diff.items()]) + [""]
-        lines += image("difficulty", "test success by difficulty")
-    else:
-        lines += ["The test maps carry no fill probability (imported worlds): no breakdown.", ""]
+    lines = ["## Per-difficulty breakdown", ""]
+    if not diff:
+        return lines + ["The test maps carry no fill probability (imported worlds): no breakdown.", ""]
+    ps = sorted({p for per in diff.values() for p in per}, key=float)
+    lines += ["Test success (%) by the generator's fill probability p (BARN's difficulty: denser maps "
+              "to the right), mean ± std over seeds.", ""]
+    lines += _table(["Method", *(f"p = {p}" for p in ps)],
+                    [[method_label(m), *(_stat_cell(per.get(p), interval=False) for p in ps)]
+                     for m, per in diff.items()]) + [""]
+    return lines + _md_image(figures, "difficulty", "test success by difficulty")
 
-    # hardware
-    lines += ["## Hardware, commit, commands, wall time", ""]
-    lines += [f"- Devices: {', '.join(map(str, prov['devices'])) or 'not recorded'}",
-              f"- Hosts: {', '.join(map(str, prov['hosts'])) or 'not recorded'}",
-              f"- Commit: {', '.join(prov['commits']) or 'not recorded'}"
-              + (" (some runs from a dirty working tree)" if prov["dirty"] else ""),
-              f"- Libraries: " + (", ".join(f"{k} {', '.join(map(str, _unique(r.meta.get(k) for r in exp.all_runs())))}"
-                                         for k in ("gcl", "python", "torch", "torchrl", "tensordict")
-                                         if any(r.meta.get(k) for r in exp.all_runs())) or "not recorded")]
-    commands = [c for c in exp.info.get("commands") or [] if isinstance(c, dict)]
+
+def _md_hardware(exp: Experiment, data: dict) -> list[str]:
+    prov, runs = data["provenance"], exp.all_runs()
+    libraries = ", ".join(f"{k} {', '.join(map(str, _unique(r.meta.get(k) for r in runs)))}"
+                          for k in ("gcl", "python", "torch", "torchrl", "tensordict") if any(r.meta.get(k) for r in runs))
     total_train = sum(b["wall_s"].mean * b["wall_s"].n for b in data["budget"].values() if b["wall_s"].n)
-    lines += [f"- Training wall time summed over runs (`perf/wall_time_s`): {_num(total_train / 60, 1)} min", ""]
-    if commands:
-        total = sum(float(c.get("wall_s") or 0.0) for c in commands)
-        lines += [f"{len(commands)} command(s), {_num(total / 60, 1)} min of wall time in all:", ""]
-        lines += _table(["#", "Command", "Start", "Wall time (s)", "Device"],
-                        [[str(i + 1), f"`{shlex.join(str(a) for a in c.get('argv') or [])}`", str(c.get("start", "-")),
-                          _num(c.get("wall_s"), 1), str(c.get("device", "-"))] for i, c in enumerate(commands)],
-                        "rllrl") + [""]
-    else:
-        lines += ["No commands recorded (no `experiment.json`).", ""]
-    return "\n".join(lines)
+    lines = ["## Hardware, commit, commands, wall time", "",
+             f"- Devices: {', '.join(map(str, prov['devices'])) or 'not recorded'}",
+             f"- Hosts: {', '.join(map(str, prov['hosts'])) or 'not recorded'}",
+             f"- Commit: {', '.join(prov['commits']) or 'not recorded'}"
+             + (" (some runs from a dirty working tree)" if prov["dirty"] else ""),
+             f"- Libraries: {libraries or 'not recorded'}",
+             f"- Training wall time summed over runs (`perf/wall_time_s`): {_num(total_train / 60, 1)} min", ""]
+    commands = [c for c in exp.info.get("commands") or [] if isinstance(c, dict)]
+    if not commands:
+        return lines + ["No commands recorded (no `experiment.json`).", ""]
+    total = sum(float(c.get("wall_s") or 0.0) for c in commands)
+    lines += [f"{len(commands)} command(s), {_num(total / 60, 1)} min of wall time in all:", ""]
+    return lines + _table(["#", "Command", "Start", "Wall time (s)", "Device"],
+                          [[str(i + 1), f"`{shlex.join(str(a) for a in c.get('argv') or [])}`",
+                            str(c.get("start", "-")), _num(c.get("wall_s"), 1), str(c.get("device", "-"))]
+                           for i, c in enumerate(commands)], "rllrl") + [""]
+
+
+def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None], title: str) -> str:
+    """The report's markdown from :func:`compute_report`'s ``data`` and the figures' relative links."""
+    return "\n".join([*_md_header(exp, data, title), *_md_protocol(exp, data), *_md_table_ii(exp, data),
+                      *_md_table_iii(exp, data), *_md_what_holds(data), *_md_curves(figures),
+                      *_md_learning_speed(data), *_md_environments(data, figures), *_md_difficulty(data, figures),
+                      *_md_hardware(exp, data)])
 
 
 def ceiling_note(exp: Experiment, data: dict, threshold: float = CEILING_SUCCESS) -> str | None:
