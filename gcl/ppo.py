@@ -36,7 +36,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import CudaGraphModule
 from torchrl import compile_with_warmup
 from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value import GAE
+from torchrl.objectives.value.functional import vec_generalized_advantage_estimate
 
 from barn_nav.sim.config import check_fields, setting
 
@@ -89,18 +89,19 @@ class PPOConfig:
 
 class SeedwiseClipPPOLoss(ClipPPOLoss):
     """TorchRL's ``ClipPPOLoss`` that also keeps, for the last call, each sample's log importance weight,
-    approximate KL and entropy, so that the diagnostics can be averaged per seed (the loss's own
-    ``clip_fraction``, ``kl_approx`` and ``entropy`` are means over the whole minibatch)."""
+    approximate KL and policy entropy, so that the agent can average them per seed (the loss's own
+    ``clip_fraction`` and ``kl_approx`` are means over the whole minibatch).
+
+    The entropy kept is the current distribution's ``entropy()`` with its gradient: the agent adds the
+    entropy bonus from it (the loss is built with ``entropy_bonus=False``), because ClipPPOLoss's own
+    entropy path reads the entropy's finiteness on the host, which a CUDA graph cannot capture.
+    """
 
     def _log_weight(self, tensordict, adv_shape):
         log_weight, dist, kl_approx, log_is_weight = super()._log_weight(tensordict, adv_shape)
         self.sample_log_weight, self.sample_kl = log_weight.detach(), kl_approx.detach()
+        self.sample_entropy = dist.entropy()
         return log_weight, dist, kl_approx, log_is_weight
-
-    def _get_entropy(self, dist, adv_shape):
-        entropy = super()._get_entropy(dist, adv_shape)
-        self.sample_entropy = entropy.detach()
-        return entropy
 
 
 def clip_grad_norm_per_seed(params: Sequence[torch.Tensor], max_norm: float, num_seeds: int) -> torch.Tensor:
@@ -143,14 +144,11 @@ class PPOAgent:
         self.seeds = [int(s) for s in seeds]
         self.num_seeds = len(self.seeds)
         self.actor, self.critic = actor, critic
-        self.advantage = GAE(
-            gamma=self.cfg.gamma, lmbda=self.cfg.gae_lambda, value_network=critic, average_gae=False
-        )
+        self.entropy_bonus = self.cfg.entropy_coeff > 0
         self.loss = SeedwiseClipPPOLoss(
             actor, critic,
             clip_epsilon=self.cfg.clip_epsilon,
-            entropy_bonus=self.cfg.entropy_coeff > 0,
-            entropy_coeff=self.cfg.entropy_coeff,
+            entropy_bonus=False,  # added by the agent (SeedwiseClipPPOLoss)
             critic_coeff=self.cfg.critic_coeff,
             loss_critic_type=self.cfg.loss_critic_type,
             normalize_advantage=self.cfg.normalize_advantage,
@@ -168,14 +166,13 @@ class PPOAgent:
         self.params = list(self.loss.parameters())
         device = self.params[0].device
         cudagraphs = bool(cudagraphs) and device.type == "cuda"
-        # on CUDA, Adam's fused kernel updates every parameter in one launch per step
+        # Adam's fused kernel updates every parameter in one launch per step and reads nothing on the host
         lr = torch.tensor(self.cfg.lr, device=device) if cudagraphs else self.cfg.lr
-        self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=1e-5, fused=device.type == "cuda" or None,
-                                          capturable=cudagraphs)
+        self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=1e-5, fused=True, capturable=cudagraphs)
         self._shuffle = [torch.Generator().manual_seed(s) for s in self.seeds]
         self.updates = 0
-        self.scalar_names = [*(k for k in LOSS_KEYS if k != "loss_entropy" or self.loss.entropy_bonus),
-                             *(k for k in EXTRA_KEYS if k != "entropy" or self.loss.entropy_bonus), "grad_norm"]
+        self.scalar_names = [*(k for k in LOSS_KEYS if k != "loss_entropy" or self.entropy_bonus),
+                             *(k for k in EXTRA_KEYS if k != "entropy" or self.entropy_bonus), "grad_norm"]
         self._minibatch_step = self._step
         if compile is not None:
             self._minibatch_step = compile_with_warmup(self._minibatch_step, warmup=1, **compile)
@@ -223,8 +220,7 @@ class PPOAgent:
         rows: list[torch.Tensor] = []  # per step: [S, k] scalars (on device)
         offsets = (torch.arange(s) * per_seed)[:, None]
         for epoch in range(self.cfg.epochs):
-            with torch.no_grad():
-                self.advantage(batch)
+            self.estimate_advantage(batch)
             # one shuffling gather per epoch, each seed's order from its own generator; minibatch i
             # is then the contiguous [S, mb] block i of the gathered batch (a view)
             order = torch.stack([torch.randperm(per_seed, generator=g) for g in self._shuffle]) + offsets
@@ -256,20 +252,37 @@ class PPOAgent:
             results.append(result)
         return results
 
+    @torch.no_grad()
+    def estimate_advantage(self, batch: TensorDictBase) -> TensorDictBase:
+        """GAE of a collected batch ``[S * N, T]`` with the current critic: writes ``state_value``,
+        ``advantage`` and ``value_target`` ``[S * N, T, 1]`` (TorchRL's vectorised GAE, on the device)."""
+        keys = self.critic.in_keys
+        value = self.critic(batch.select(*keys).copy()).get("state_value")
+        next_value = self.critic(batch.get("next").select(*keys).copy()).get("state_value")
+        nxt = batch.get("next")
+        advantage, target = vec_generalized_advantage_estimate(
+            self.cfg.gamma, self.cfg.gae_lambda, value, next_value, nxt.get("reward").to(value.dtype),
+            nxt.get("done"), nxt.get("terminated"), time_dim=batch.ndim - 1)
+        return batch.set("state_value", value).set("advantage", advantage).set("value_target", target)
+
     def _step(self, minibatch: TensorDictBase) -> torch.Tensor:
         """One Adam step on a minibatch ``[S, B]``; returns ``[S, k]``: the :attr:`scalar_names` per seed."""
         s = self.num_seeds
         self.optimizer.zero_grad(set_to_none=True)
         out = self.loss(minibatch)
-        terms = [out[key].reshape(s, -1).mean(1) for key in LOSS_KEYS if key in out.keys()]  # [S] each
+        terms = {key: out[key].reshape(s, -1).mean(1) for key in LOSS_KEYS if key in out.keys()}  # [S] each
+        if self.entropy_bonus:
+            entropy = self.loss.sample_entropy.reshape(s, -1).mean(1)
+            terms["loss_entropy"] = -self.cfg.entropy_coeff * entropy
+        terms = [terms[key] for key in LOSS_KEYS if key in terms]
         torch.stack(terms).sum().backward()
         grad_norm = clip_grad_norm_per_seed(self.params, self.cfg.max_grad_norm, s)
         self.optimizer.step()
         lw = self.loss.sample_log_weight.reshape(s, -1)
         extra = {"clip_fraction": ((lw < self._log_clip[0]) | (lw > self._log_clip[1])).float().mean(1),
                  "kl_approx": self.loss.sample_kl.reshape(s, -1).float().mean(1)}
-        if self.loss.entropy_bonus:
-            extra["entropy"] = self.loss.sample_entropy.reshape(s, -1).float().mean(1)
+        if self.entropy_bonus:
+            extra["entropy"] = entropy.detach().float()
         columns = [t.detach().float() for t in terms] + [extra[k] for k in EXTRA_KEYS if k in extra] + [grad_norm]
         return torch.stack(columns, 1)
 

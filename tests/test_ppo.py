@@ -170,7 +170,7 @@ def test_minibatches_carry_only_what_the_loss_reads():
                        {"lidar", "goal", "velocity", "action", "action_log_prob", "advantage", "value_target"})
     # on those keys the loss equals ClipPPOLoss's on the whole minibatch (advantages given, none re-estimated)
     with torch.no_grad():
-        agent.advantage(reference)
+        agent.estimate_advantage(reference)
         flat = reference.reshape(1, -1)
         expected = agent.loss(flat)
         got = agent.loss(flat.select(*agent.minibatch_keys))

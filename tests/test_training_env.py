@@ -45,14 +45,17 @@ def backend_calls(monkeypatch):
     return counts
 
 
-@pytest.mark.parametrize("method", ["base_rl", "gcl"])
-def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_reads, method):
-    """The env stack's step reads no value on the host (the action check aside: one per step when on); an
-    iteration's other reads are the boundary's (logging, the curriculum's tables, the restarts' reset)."""
+@pytest.mark.parametrize("method, seeds", [("base_rl", None), ("gcl", None), ("gcl", "[0,1]")])
+def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_reads, method, seeds):
+    """The env stack's step and the policy read no value on the host (the action check aside: one per step when
+    on); a PPO update reads four values per epoch (its NaN guard, and TorchRL's vectorised GAE: the longest
+    trajectory, which sizes its padding) and copies its scalars once; an iteration's other reads are the boundary's
+    (logging, the curriculum's tables, the restarts' reset)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    trainer = Trainer(compose([*TINY, f"env.taskset={taskset_path}", f"method={method}",
-                                      f"run_dir={tmp_path / 'run'}", "trainer.iterations=3"]))
+    trainer = Trainer(compose([*TINY, f"env.taskset={taskset_path}", f"method={method}", "ppo.epochs=3",
+                               f"run_dir={tmp_path / 'run'}", "trainer.iterations=3",
+                               *([f"seeds={seeds}"] if seeds else [])]))
     try:
         agents = 2 if trainer.antagonist is not None else 1
         for check, per_step in ((True, 1), (False, 0)):
@@ -70,14 +73,17 @@ def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_
             trainer.env.td = td
             assert restarts >= 2  # episodes ended and restarted inside the steps
             assert reads == 12 * per_step
-            # TorchRL's TanhNormal checks its bounds on the host at each construction (not the env's)
-            assert policy_reads <= 2 * agents * 12
+            assert policy_reads == 0
+        batch = trainer.env.collect(trainer.policy, 12)
+        with host_reads() as counter:
+            trainer.student.update(batch[: trainer.num_seeds * trainer.num_slots])
+        assert counter.count == 3 * 4  # (and one copy of the scalars to the host at the end)
         with host_reads() as counter:  # a boundary's restart of every env: its checks and TorchRL's merge
             trainer.env.reset(torch.ones(trainer.num_envs, dtype=torch.bool))
         assert counter.count <= 6
         with host_reads() as counter:
             trainer.iterate()
-        print(f"{method}: per step: env stack 0, policy {policy_reads / 12:g}; per iteration {counter.count}")
+        print(f"{method}: per step: env stack 0, policy 0; per iteration {counter.count}")
     finally:
         trainer.close()
 
