@@ -8,7 +8,12 @@ checkpoint's iteration, so a resumed run's file equals an uninterrupted one's.
 
 W&B goes through :class:`torchrl.record.loggers.WandbLogger`. ``wandb`` is
 imported only when the wandb logger is selected; if it is not installed the
-run continues with CSV only and a warning.
+run continues with CSV only and a warning. Each :class:`RunLogger` is its own
+W&B run (``reinit="create_new"``), so several can be alive in one process (the
+seeds of a batched run); the runs of one experiment share a ``group``, with the
+method as ``job_type`` and ``tags`` naming method and seed (``gcl experiment``).
+Final evaluation results go to the W&B run's summary (:meth:`RunLogger.log_summary`);
+the CSV side needs nothing for them (``eval/<split>.json`` holds them).
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import math
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from barn_nav.sim.config import check_fields, setting
 from gcl.runs import write_text_atomic
@@ -34,7 +39,10 @@ class LoggerConfig:
         backend: ``csv`` (``metrics.csv`` only) or ``wandb`` (``metrics.csv`` plus W&B through
             :class:`torchrl.record.loggers.WandbLogger`; without the wandb package: CSV only, with a warning).
         mode: W&B ``offline`` (written under ``<run_dir>/wandb``; ``wandb sync`` uploads it) or ``online``.
-        project, entity, group: the W&B project, entity (``None``: the account's default) and run group.
+        project, entity, group: the W&B project, entity (``None``: the account's default) and run group
+            (``gcl experiment`` sets it to the experiment directory's name).
+        job_type: the W&B job type; ``None``: the one the code gives (the trainer's: the method's name).
+        tags: W&B tags of the run (``None``: none; the trainer adds the method's name and ``seed=<s>``).
     """
 
     backend: str = setting("csv", choices=("csv", "wandb"))
@@ -42,6 +50,8 @@ class LoggerConfig:
     project: str = "gcl"
     entity: str | None = None
     group: str | None = None
+    job_type: str | None = None
+    tags: tuple[str, ...] | None = None
 
     def __post_init__(self):
         check_fields(self)
@@ -93,22 +103,25 @@ def _fmt(value) -> str:
 
 
 class RunLogger:
-    """CSV + optional W&B for one run.
+    """CSV + optional W&B for one run (one W&B run; several may be alive in one process).
 
     Args:
         run_root: the run directory (``metrics.csv`` and ``wandb/`` go there).
         cfg: the logger settings.
         exp_name: the run's name (its directory name).
         wandb_id: the W&B run id to continue (resume), or ``None`` for a new run.
+        job_type: the W&B job type unless ``cfg.job_type`` is set.
+        tags: W&B tags added to ``cfg.tags`` (duplicates dropped, order kept).
     """
 
     def __init__(self, run_root: str | os.PathLike, cfg: LoggerConfig, exp_name: str,
-                 wandb_id: str | None = None):
+                 wandb_id: str | None = None, *, job_type: str | None = None, tags: Sequence[str] = ()):
         self.root = Path(run_root)
         self.csv = MetricsCSV(self.root / "metrics.csv")
         self.wandb = None
         if cfg.backend == "wandb":
-            self.wandb = _make_wandb(self.root, cfg, exp_name, wandb_id)
+            self.wandb = _make_wandb(self.root, cfg, exp_name, wandb_id, cfg.job_type or job_type,
+                                     tuple(dict.fromkeys((*(cfg.tags or ()), *tags))))
 
     @property
     def wandb_id(self) -> str | None:
@@ -127,13 +140,21 @@ class RunLogger:
 
             self.wandb.experiment.log({name: wandb.Image(str(path))}, step=int(frames))
 
+    def log_summary(self, values: Mapping[str, float]) -> None:
+        """Final results (``{"test/success_rate": 81.2, ...}``) into the W&B run's summary (NaN: ``null``).
+
+        CSV-only runs keep them in ``eval/<split>.json``, so nothing is written for the CSV."""
+        if self.wandb is not None:
+            self.wandb.experiment.summary.update({k: float(v) for k, v in values.items()})
+
     def close(self) -> None:
         if self.wandb is not None:
             self.wandb.experiment.finish()
             self.wandb = None
 
 
-def _make_wandb(root: Path, cfg: LoggerConfig, exp_name: str, wandb_id: str | None):
+def _make_wandb(root: Path, cfg: LoggerConfig, exp_name: str, wandb_id: str | None, job_type: str | None,
+                tags: tuple[str, ...]):
     if importlib.util.find_spec("wandb") is None:
         warnings.warn("logger=wandb but the wandb package is not installed; logging to metrics.csv only",
                       stacklevel=3)
@@ -142,9 +163,12 @@ def _make_wandb(root: Path, cfg: LoggerConfig, exp_name: str, wandb_id: str | No
 
     save_dir = root / "wandb"
     save_dir.mkdir(parents=True, exist_ok=True)
-    kwargs = {k: getattr(cfg, k) for k in ("entity", "group") if getattr(cfg, k) is not None}
+    kwargs = {k: v for k, v in (("entity", cfg.entity), ("group", cfg.group), ("job_type", job_type))
+              if v is not None}
     return WandbLogger(
         exp_name=exp_name, offline=cfg.mode == "offline", save_dir=str(save_dir), id=wandb_id,
-        project=cfg.project, log_env_packages=False,
-        resume="allow" if wandb_id else None, **kwargs,
+        project=cfg.project, log_env_packages=False, tags=list(tags),
+        resume="allow" if wandb_id else None,
+        reinit="create_new",  # a run of its own beside any other alive in this process (wandb>=0.19.10)
+        **kwargs,
     )
