@@ -275,7 +275,8 @@ class Trainer:
         else:
             self.env.reset()
         self.logger = RunLogger(self.run.root, cfg.logger, self.run.root.name,
-                                wandb_id=None if state is None else state.get("wandb_id"))
+                                wandb_id=None if state is None else state.get("wandb_id"),
+                                job_type=cfg.method.name, tags=(cfg.method.name, f"seed={cfg.seed}"))
         self.logger.csv.truncate(self.iteration)
 
     # ------------------------------------------------------------- checkpoint
@@ -395,6 +396,7 @@ class Trainer:
         if self._stop_signal is None and self.progress() >= 1.0 and tcfg.final_test:
             result = self.evaluate_split("test", episodes_per_map=tcfg.eval_episodes_per_map)
             result.save(self.run.eval_dir, "test")
+            self.logger.log_summary({f"test/{k}": v for k, v in result.summary.items()})
             scalars = {**scalars, **{f"test/{k}": v for k, v in result.summary.items()}}
         return scalars
 
