@@ -16,7 +16,8 @@ import sys
 COMMANDS = {
     "maps": "build, import, export, show and summarise BARN task sets",
     "train": "train a student (Hydra overrides: method=, preset=, env=, seed=, logger= ...)",
-    "eval": "evaluate a run or checkpoint on a split of the task set",
+    "eval": "evaluate runs, checkpoints or an experiment on a split of the task set",
+    "experiment": "train and test every method with several seeds into one directory (resumable)",
     "vae": "train the task VAE",
     "bench": "measure environment throughput",
     "render": "draw a scene or animate a rollout",
@@ -25,7 +26,7 @@ COMMANDS = {
 
 def _usage() -> str:
     lines = ["usage: gcl <command> [args...]", "", "commands:"]
-    lines += [f"  {name:<7} {text}" for name, text in COMMANDS.items()]
+    lines += [f"  {name:<10} {text}" for name, text in COMMANDS.items()]
     return "\n".join(lines)
 
 

@@ -1,0 +1,253 @@
+"""``gcl experiment`` on the real CPU simulator with tiny sizes: every method and seed into one directory, the
+record of its commands, skip / resume / restart on re-runs, bad input; W&B groups, job types, tags and
+summaries in real offline wandb files."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+from omegaconf import OmegaConf
+
+from gcl.cli import main as gcl_main
+from gcl.experiment import METHODS, aggregate, experiment_runs, make_spec, method_state, run_experiment
+
+TINY = [
+    "env.num_envs=2", "env.sim.time_limit_s=3", "trainer.iterations=2", "trainer.frames_per_env=12",
+    "trainer.eval_interval=0", "trainer.checkpoint_interval=0", "trainer.progress_bar=false",
+    "trainer.torch_threads=1", "trainer.snapshot_tasks=1", "ppo.minibatch_size=12", "ppo.epochs=1",
+    "model.conv_channels=[4]", "model.hidden=[32]",
+]
+
+
+def tiny(taskset_path, *extra):
+    return [*TINY, f"env.taskset={taskset_path}", *extra]
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("gcl: error: ")
+    return err[0]
+
+
+def record(exp):
+    return json.loads((exp / "experiment.json").read_text())
+
+
+def test_paper_experiment_end_to_end_interrupted_resumed_and_skipped(taskset_path, tmp_path, capsys):
+    """``gcl experiment paper --preset smoke --seeds 2``: the first command stops at its (past) deadline inside
+    the first method; the second resumes it and trains the rest; the third skips all; another seed count is refused."""
+    exp = tmp_path / "exp"
+    argv = ["experiment", "paper", "--preset", "smoke", "--seeds", "2", "--out", str(exp), *tiny(taskset_path)]
+    assert gcl_main([*argv, "--time-limit-s", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "[1/7] gcl: stopped with a checkpoint" in out and "remaining: gcl, base_rl" in out
+    assert "continue with: gcl experiment paper" in out
+    assert (exp / "gcl" / "s0" / "checkpoints" / "last.pt").is_file()
+    assert not list(exp.rglob("test.json")) and not (exp / "base_rl").exists()
+    assert method_state(exp, "gcl", [0, 1]) == "interrupted"
+    (first,) = record(exp)["commands"]
+    assert first["status"] == "time limit" and first["trained"] == ["gcl"] and first["finished"] == []
+    assert first["remaining"] == list(METHODS)
+
+    assert gcl_main(argv) == 0
+    out = capsys.readouterr().out
+    assert "[1/7] gcl: resuming seeds [0, 1]" in out and "all 7 methods finished (2 commands" in out
+    rec = record(exp)
+    assert {k: rec[k] for k in ("name", "methods", "seeds", "preset")} == {
+        "name": "paper", "methods": list(METHODS), "seeds": [0, 1], "preset": "smoke"}
+    assert rec["overrides"] == tiny(taskset_path)
+    assert len(rec["git"]["commit"]) == 40
+    assert rec["protocol"] == {"iterations": 2, "student_envs": 2, "frames_per_env": 12, "student_env_steps": 48}
+    second = rec["commands"][1]
+    assert second["status"] == "done" and second["resumed"] == ["gcl"] and second["trained"] == list(METHODS[1:])
+    assert second["finished"] == list(METHODS) and second["remaining"] == [] and second["skipped"] == []
+    assert second["argv"] == ["gcl", *argv] and second["device"] == "cpu" and second["wall_s"] > 0
+    assert set(second["method_wall_s"]) == set(METHODS)
+    for method in METHODS:
+        for seed in (0, 1):
+            run = exp / method / f"s{seed}"
+            test = json.loads((run / "eval" / "test.json").read_text())
+            assert test["split"] == "test" and test["summary"]["episodes"] == 8
+            cfg = OmegaConf.load(run / "config.yaml")
+            assert (cfg.method.name, cfg.seed, cfg.trainer.iterations) == (method, seed, 2)
+            assert cfg.logger.group == "exp" and cfg.trainer.time_budget_s is None
+            assert [int(r.split(",")[0]) for r in (run / "metrics.csv").read_text().splitlines()[1:]] == [1, 2]
+            assert (run / "media" / "tasks_100.png").is_file()
+    assert [r.root.name for r in experiment_runs(exp)["clutr"]] == ["s0", "s1"]
+
+    assert gcl_main(argv) == 0
+    assert "[7/7] gcl_wo_perf: finished before, skipped" in capsys.readouterr().out
+    third = record(exp)["commands"][2]
+    assert third["skipped"] == list(METHODS) and third["trained"] == third["resumed"] == []
+
+    before = (exp / "experiment.json").read_text()
+    assert gcl_main([*argv[:5], "3", *argv[6:]]) == 2
+    assert "holds another experiment (seeds: [0, 1] there, [0, 1, 2] in this command)" in one_error_line(capsys)
+    assert gcl_main([*argv, "ppo.epochs=2"]) == 2
+    assert "overrides: " in one_error_line(capsys)
+    assert (exp / "experiment.json").read_text() == before and not (exp / "gcl" / "s2").exists()
+    changed = json.loads(before)
+    changed["protocol"]["iterations"] = 3  # as if the methods had been started under other presets
+    (exp / "experiment.json").write_text(json.dumps(changed))
+    assert gcl_main(argv) == 2
+    assert "its methods were started with {'iterations': 3" in one_error_line(capsys)
+
+
+def test_a_method_stopped_before_its_first_checkpoint_is_set_aside_and_restarted(taskset_path, tmp_path):
+    spec = make_spec("paper", [0], ["base_rl"], "smoke", tiny(taskset_path))
+    exp = tmp_path / "exp"
+    run_experiment(spec, exp, deadline=time.monotonic() - 1, argv=["test"], echo=lambda line: None)
+    run = exp / "base_rl" / "s0"
+    (run / "checkpoints" / "last.pt").unlink()  # as if the command had been killed before it
+    rows = (run / "metrics.csv").read_text()
+    assert method_state(exp, "base_rl", [0]) == "incomplete"
+    entry = run_experiment(spec, exp, argv=["test"], echo=lambda line: None)
+    (aside,) = (exp / "incomplete").iterdir()
+    assert aside.name.startswith("base_rl_") and entry["set_aside"] == {"base_rl": f"incomplete/{aside.name}"}
+    assert (aside / "s0" / "metrics.csv").read_text() == rows  # nothing lost
+    assert entry["trained"] == entry["finished"] == ["base_rl"] and method_state(exp, "base_rl", [0]) == "finished"
+
+
+def test_sigterm_stops_the_experiment_at_an_iteration_boundary_with_a_checkpoint(taskset_path, tmp_path):
+    exp = tmp_path / "exp"
+    cmd = [sys.executable, "-c", "import sys; from gcl.cli import main; sys.exit(main())", "experiment", "paper",
+           "--preset", "smoke", "--seed-list", "3", "--methods", "base_rl,manual_cl", "--out", str(exp),
+           *tiny(taskset_path, "trainer.iterations=100000")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    metrics = exp / "base_rl" / "s3" / "metrics.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if metrics.is_file() and len(metrics.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err and "continue with: gcl experiment paper" in out
+    (entry,) = record(exp)["commands"]
+    assert entry["status"] == "signal" and entry["signal"] == signal.SIGTERM and entry["trained"] == ["base_rl"]
+    assert (exp / "base_rl" / "s3" / "checkpoints" / "last.pt").is_file() and not (exp / "manual_cl").exists()
+    assert method_state(exp, "base_rl", [3]) == "interrupted"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["seed=3"], "seed= is set by the experiment itself"),
+    (["trainer.time_budget_s=60"], "trainer.time_budget_s= is set by the experiment itself"),
+    (["trainer.no_such_key=1"], "trainer.no_such_key"),
+    (["ppo.lr=-1"], "invalid ppo.lr="),
+    (["--methods", "gcl,nope"], "--methods must name distinct methods of gcl, base_rl"),
+    (["--seeds", "0"], "--seeds must be >= 1"),
+    (["--seeds", "2", "--seed-list", "0,1"], "not allowed with argument"),
+    (["--seed-list", "1,1"], "the seeds must be distinct integers >= 0"),
+    (["--preset", "huge"], "preset/huge"),
+    (["--time-limit-s", "-1"], "--time-limit-s must be >= 0"),
+])
+def test_bad_input_exits_2_and_writes_nothing(taskset_path, tmp_path, capsys, args, message):
+    exp = tmp_path / "exp"
+    assert gcl_main(["experiment", "paper", "--preset", "smoke", "--out", str(exp), *args,
+                     *tiny(taskset_path)]) == 2
+    assert message in one_error_line(capsys)
+    assert not exp.exists()
+
+
+def test_a_directory_that_is_not_an_experiment_is_refused_untouched(taskset_path, tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("mine\n")
+    assert gcl_main(["experiment", "paper", "--preset", "smoke", "--out", str(tmp_path), *tiny(taskset_path)]) == 2
+    assert "not empty and not an experiment directory" in one_error_line(capsys)
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+
+
+def test_aggregate_is_the_mean_and_sample_std_of_the_defined_values():
+    stats = aggregate([{"a": 1.0, "b": math.nan}, {"a": 2.0, "b": 4.0}, {"a": 6.0, "b": math.nan}])
+    assert stats["a"] == {"mean": 3.0, "std": pytest.approx(math.sqrt(7.0)), "n": 3}
+    assert stats["b"]["mean"] == 4.0 and math.isnan(stats["b"]["std"]) and stats["b"]["n"] == 1
+
+
+# ------------------------------------------------------------------ W&B, offline
+def wandb_records(path):
+    """The records of an offline W&B run file (``run-<id>.wandb``: W&B's header, then the LevelDB log
+    format of 32 KiB blocks, each record a protobuf ``Record`` of wandb's own schema)."""
+    from wandb.proto import wandb_internal_pb2
+
+    data = path.read_bytes()
+    assert data[:4] == b":W&B"
+    pos, block, pending = 7, 32768, b""
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:  # a block's tail too short for a header is padding
+            pos += block - pos % block
+            continue
+        _, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        chunk, pos = data[pos + 7:pos + 7 + length], pos + 7 + length
+        if kind in (1, 4):  # a full record, or the last piece of one
+            yield wandb_internal_pb2.Record.FromString(pending + chunk)
+            pending = b""
+        elif kind in (2, 3):  # its first or a middle piece
+            pending += chunk
+
+
+def wandb_run(run_dir):
+    """``(run record, summary {key: value}, history rows)`` of the one offline W&B run under ``run_dir/wandb``."""
+    (path,) = (run_dir / "wandb").glob("**/offline-run-*/run-*.wandb")
+    run, summary, history = None, {}, []
+    for rec in wandb_records(path):
+        kind = rec.WhichOneof("record_type")
+        if kind == "run":
+            run = run or rec.run
+        elif kind == "summary":
+            summary.update({u.key or ".".join(u.nested_key): json.loads(u.value_json) for u in rec.summary.update})
+        elif kind == "history":
+            history.append({item.key or ".".join(item.nested_key): json.loads(item.value_json)
+                            for item in rec.history.item})
+    return run, summary, history
+
+
+@pytest.fixture
+def offline_wandb(monkeypatch):
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")  # restored afterwards (TorchRL's logger sets it for the process)
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    monkeypatch.setenv("WANDB_CONSOLE", "off")  # wandb's console capture would patch the process's streams
+
+
+def test_several_run_loggers_are_separate_wandb_runs_alive_together(tmp_path, offline_wandb):
+    from gcl.logging import LoggerConfig, RunLogger
+
+    cfg = LoggerConfig(backend="wandb", group="exp7", tags=("paper",))
+    loggers = [RunLogger(tmp_path / f"s{seed}", cfg, f"s{seed}", job_type="gcl", tags=("gcl", f"seed={seed}"))
+               for seed in (0, 1)]
+    assert loggers[0].wandb_id != loggers[1].wandb_id
+    for seed, logger in enumerate(loggers):  # both alive: interleaved rows
+        logger.log(1, 24, {"train/return": 1.0 + seed})
+    for seed, logger in enumerate(loggers):
+        logger.log(2, 48, {"train/return": 3.0 + seed})
+        logger.log_summary({"test/success_rate": 50.0 + seed, "test/avg_steps": math.nan, "test/episodes": 8})
+        logger.close()
+    for seed in (0, 1):
+        run, summary, history = wandb_run(tmp_path / f"s{seed}")
+        assert (run.run_group, run.job_type, list(run.tags)) == ("exp7", "gcl", ["paper", "gcl", f"seed={seed}"])
+        assert summary["test/success_rate"] == 50.0 + seed and summary["test/avg_steps"] is None
+        assert summary["test/episodes"] == 8
+        assert [row["train/return"] for row in history] == [1.0 + seed, 3.0 + seed]
+        assert (tmp_path / f"s{seed}" / "metrics.csv").read_text().splitlines()[0] == "iteration,frames,train/return"
+
+
+def test_experiment_runs_share_a_wandb_group_with_method_job_type_seed_tags_and_test_summary(
+        taskset_path, tmp_path, offline_wandb):
+    spec = make_spec("paper", [0, 1], ["manual_cl"], "smoke", tiny(taskset_path, "logger=wandb",
+                                                                     "trainer.iterations=1"))
+    run_experiment(spec, tmp_path / "exp_w", argv=["test"], echo=lambda line: None)
+    for seed in (0, 1):
+        run_dir = tmp_path / "exp_w" / "manual_cl" / f"s{seed}"
+        run, summary, _ = wandb_run(run_dir)
+        assert (run.run_group, run.job_type, list(run.tags)) == ("exp_w", "manual_cl", ["manual_cl", f"seed={seed}"])
+        test = json.loads((run_dir / "eval" / "test.json").read_text())["summary"]
+        assert {k[len("test/"):]: v for k, v in summary.items() if k.startswith("test/")} == test
