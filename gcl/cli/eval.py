@@ -5,6 +5,7 @@ Usage::
     gcl eval RUN [--split test|train|val|all] [--episodes-per-map K] [--json] [--actions sampled]
     gcl eval RUN --tasks FILE [--split all|train|test]
     gcl eval [RUN] --policy random [--tasks FILE] [--split ...]
+    gcl eval RUN|DIR [RUN|DIR ...] [same options]
 
 ``RUN`` is a run directory or a checkpoint file. Without ``--tasks`` the maps are a split of
 the run's own task set (``val`` is the share of its train split held out during training).
@@ -13,6 +14,12 @@ default its test split when it has one, else the whole file. The env settings ar
 The result names the task set and split. It is printed as a markdown table (or JSON), and for
 a run directory also written to ``RUN/eval/<split>[_random][_sampled].{json,md}``, or with
 ``--tasks`` to ``RUN/eval/<file stem>/<split>[_random][_sampled].{json,md}``.
+
+Several targets, or a directory of runs, evaluate every run as above (each result written into
+its run) and print one row per run and the mean +- std (sample standard deviation) across runs
+of each group: an experiment directory (``gcl experiment``; ``experiment.json``) groups its runs
+by method, another directory of runs (a batched run's ``DIR/s<seed>``, or ``DIR/<group>/<run>``)
+by the folder under it, and runs given one by one form one group, ``runs``.
 """
 
 from __future__ import annotations
@@ -30,7 +37,8 @@ DESCRIPTION = (
     "file. Prints a markdown table (or JSON with --json); for a run directory the result is also "
     "written to RUN/eval/<split>[_random][_sampled].{json,md}, or with --tasks to "
     "RUN/eval/<file stem>/<split>[_random][_sampled].{json,md}. --policy random needs no run: without "
-    "one it uses the default config."
+    "one it uses the default config. Several runs, or a directory of runs (an experiment directory: "
+    "grouped by method), print one row per run and the mean +- std across the runs of each group."
 )
 
 
@@ -41,7 +49,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="gcl eval", description=DESCRIPTION)
-    p.add_argument("target", nargs="?", help="a run directory or a checkpoint file (.pt)")
+    p.add_argument("targets", nargs="*", metavar="RUN",
+                   help="run directories, checkpoint files (.pt), or directories of runs (an experiment)")
     p.add_argument("--tasks", metavar="FILE",
                    help="evaluate on this task file (.npz, or 'default') instead of the run's own task set")
     p.add_argument("--split", choices=("test", "train", "val", "all"), default=None,
@@ -103,17 +112,46 @@ def file_split(tasks, split: str | None, source: str):
     return split, sub
 
 
-def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
-    if args.episodes_per_map < 1:
-        raise UserError(f"eval: --episodes-per-map must be >= 1, got {args.episodes_per_map}")
+def run_groups(targets: list[str]) -> list[tuple[str, list[str]]]:
+    """``[(group, [run directory or checkpoint, ...]), ...]`` of ``gcl eval``'s targets, in order.
+
+    A run directory (``config.yaml``) or a checkpoint file is one run of the group ``runs``; an
+    experiment directory gives its runs by method (:func:`gcl.experiment.experiment_runs`); another
+    directory its runs ``DIR/<run>`` (group: the directory's name) and ``DIR/<group>/<run>``.
+    A directory without runs raises :class:`UserError`.
+    """
+    from gcl.experiment import EXPERIMENT_FILE, experiment_runs, run_order
+
+    groups: dict[str, list[str]] = {}
+    for target in targets:
+        path = Path(target)
+        if not path.is_dir() or (path / "config.yaml").is_file():
+            groups.setdefault("runs", []).append(target)
+        elif (path / EXPERIMENT_FILE).is_file():
+            for method, runs in experiment_runs(path).items():
+                groups.setdefault(method, []).extend(str(r.root) for r in runs)
+        else:
+            direct = sorted((p.parent for p in path.glob("*/config.yaml")), key=run_order)
+            nested = sorted((p.parent for p in path.glob("*/*/config.yaml")), key=lambda p: (p.parent.name, run_order(p)))
+            if not direct and not nested:
+                raise UserError(f"{path}: not a run directory (no config.yaml) and no run directories under it")
+            if direct:
+                groups.setdefault(path.resolve().name, []).extend(str(p) for p in direct)
+            for run in nested:
+                groups.setdefault(run.parent.name, []).append(str(run))
+    return [(group, list(dict.fromkeys(runs))) for group, runs in groups.items()]
+
+
+def evaluate_target(target: str | None, args: argparse.Namespace):
+    """``(EvalResult, RunDir or None)``: one run (or the random policy) evaluated as ``args`` say; the result
+    is written into the run directory (``eval/...``) when there is one."""
     import torch
     from torchrl.collectors import RandomPolicy
 
     from gcl.env_factory import load_taskset, make_base_env, task_splits
     from gcl.evaluate import evaluate, load_actor
 
-    cfg, state, run = run_config(args.target, with_student=args.policy == "student")
+    cfg, state, run = run_config(target, with_student=args.policy == "student")
     if args.tasks is not None:
         from barn_nav.maps.dataset import resolve_taskset
 
@@ -143,5 +181,69 @@ def main(argv: list[str]) -> int:
         stem = split if args.policy == "student" else f"{split}_{args.policy}"
         out_dir = run.eval_dir if args.tasks is None else run.eval_dir / Path(args.tasks).stem
         result.save(out_dir, f"{stem}_sampled" if sampled else stem)
-    print(result.to_json() if args.json else result.to_markdown(), end="" if not args.json else "\n")
+    return result, run
+
+
+def _mean_std(stats) -> str:
+    from gcl.evaluate import _cell
+
+    if stats["n"] < 2:
+        return _cell(stats["mean"])
+    return f"{_cell(stats['mean'])} ± {_cell(stats['std'])}"
+
+
+def runs_markdown(rows: list[tuple[str, str, object]], groups: dict[str, dict]) -> str:
+    """The table of several runs: ``rows`` ``(group, run, EvalResult)``, then each group's mean ± std."""
+    from gcl.evaluate import METRIC_NAMES, _cell
+
+    first = rows[0][2]
+    sources = ", ".join(f"`{t}`" for t in dict.fromkeys(r.tasks for _, _, r in rows))
+    head = (f"Evaluation of {len(rows)} runs on {sources} split `{first.split}` ({first.episodes_per_map} "
+            f"episodes per map), policy `{first.policy}`; mean ± std (n - 1) across the runs of each group\n\n")
+    lines = ["| Group | Run | Episodes | " + " | ".join(METRIC_NAMES.values()) + " |",
+             "|---|---|---:|" + "---:|" * len(METRIC_NAMES)]
+    for group, stats in groups.items():
+        for g, run, result in rows:
+            if g == group:
+                lines.append(f"| {g} | {run} | {result.summary['episodes']} | "
+                             + " | ".join(_cell(result.summary[k]) for k in METRIC_NAMES) + " |")
+        n = sum(g == group for g, _, _ in rows)
+        lines.append(f"| **{group}** | mean ± std of {n} runs | | "
+                     + " | ".join(_mean_std(stats[k]) for k in METRIC_NAMES) + " |")
+    return head + "\n".join(lines) + "\n"
+
+
+def runs_json(rows: list[tuple[str, str, object]], groups: dict[str, dict]) -> str:
+    """The JSON of several runs: each run's summary (its per-episode outcomes are in its ``eval/``) and each
+    group's ``{metric: {mean, std, n}}`` (undefined values: ``null``)."""
+    import json
+    import math
+
+    def finite(value):
+        return None if isinstance(value, float) and math.isnan(value) else value
+
+    first = rows[0][2]
+    return json.dumps({
+        "split": first.split, "policy": first.policy, "episodes_per_map": first.episodes_per_map,
+        "runs": [{"group": g, "run": run, "tasks": r.tasks, "summary": {k: finite(v) for k, v in r.summary.items()}}
+                 for g, run, r in rows],
+        "groups": {g: {k: {s: finite(v) for s, v in st.items()} for k, st in stats.items()}
+                   for g, stats in groups.items()},
+    }, indent=2)
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    if args.episodes_per_map < 1:
+        raise UserError(f"eval: --episodes-per-map must be >= 1, got {args.episodes_per_map}")
+    groups = run_groups(args.targets)
+    if len(args.targets) <= 1 and [g for g, _ in groups] in ([], ["runs"]):  # one run, or the random policy alone
+        result, _ = evaluate_target(args.targets[0] if args.targets else None, args)
+        print(result.to_json() if args.json else result.to_markdown(), end="" if not args.json else "\n")
+        return 0
+    from gcl.experiment import aggregate
+
+    rows = [(group, run, evaluate_target(run, args)[0]) for group, runs in groups for run in runs]
+    stats = {group: aggregate([r.summary for g, _, r in rows if g == group]) for group, _ in groups}
+    print(runs_json(rows, stats) if args.json else runs_markdown(rows, stats), end="\n" if args.json else "")
     return 0
