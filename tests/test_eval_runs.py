@@ -84,9 +84,15 @@ def test_one_run_prints_what_it_always_printed(exp, capsys):
     assert json.loads(capsys.readouterr().out) == json.loads((run / "eval" / "test.json").read_text())
 
 
-def test_a_directory_without_runs_exits_2(tmp_path, capsys):
+def test_a_directory_without_runs_or_a_run_without_checkpoint_exits_2_before_evaluating(exp, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert gcl_main(["eval", str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"gcl: error: {tmp_path / 'empty'}: not a run directory (no config.yaml) and no run "
                    f"directories under it"]
+    (tmp_path / "started").mkdir()
+    (tmp_path / "started" / "config.yaml").write_text((exp / "base_rl" / "s0" / "config.yaml").read_text())
+    assert gcl_main(["eval", str(exp / "base_rl" / "s0"), str(tmp_path / "started"), "--split", "train"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "started: run has no checkpoint" in err[0]
+    assert not (exp / "base_rl" / "s0" / "eval" / "train.json").exists()

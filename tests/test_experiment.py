@@ -64,7 +64,7 @@ def test_paper_experiment_end_to_end_interrupted_resumed_and_skipped(taskset_pat
     assert {k: rec[k] for k in ("name", "methods", "seeds", "preset")} == {
         "name": "paper", "methods": list(METHODS), "seeds": [0, 1], "preset": "smoke"}
     assert rec["overrides"] == tiny(taskset_path)
-    assert len(rec["git"]["commit"]) == 40
+    assert set(rec["git"]) == {"commit", "dirty"}  # git_info of the checkout (None outside one)
     assert rec["protocol"] == {"iterations": 2, "student_envs": 2, "frames_per_env": 12, "student_env_steps": 48}
     second = rec["commands"][1]
     assert second["status"] == "done" and second["resumed"] == ["gcl"] and second["trained"] == list(METHODS[1:])

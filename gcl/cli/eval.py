@@ -198,8 +198,8 @@ def runs_markdown(rows: list[tuple[str, str, object]], groups: dict[str, dict]) 
 
     first = rows[0][2]
     sources = ", ".join(f"`{t}`" for t in dict.fromkeys(r.tasks for _, _, r in rows))
-    head = (f"Evaluation of {len(rows)} runs on {sources} split `{first.split}` ({first.episodes_per_map} "
-            f"episodes per map), policy `{first.policy}`; mean ± std (n - 1) across the runs of each group\n\n")
+    head = (f"Evaluation of {len(rows)} runs on {sources} split `{first.split}` (episodes per map: "
+            f"{first.episodes_per_map}), policy `{first.policy}`; mean ± std (n - 1) across the runs of each group\n\n")
     lines = ["| Group | Run | Episodes | " + " | ".join(METRIC_NAMES.values()) + " |",
              "|---|---|---:|" + "---:|" * len(METRIC_NAMES)]
     for group, stats in groups.items():
@@ -217,18 +217,15 @@ def runs_json(rows: list[tuple[str, str, object]], groups: dict[str, dict]) -> s
     """The JSON of several runs: each run's summary (its per-episode outcomes are in its ``eval/``) and each
     group's ``{metric: {mean, std, n}}`` (undefined values: ``null``)."""
     import json
-    import math
 
-    def finite(value):
-        return None if isinstance(value, float) and math.isnan(value) else value
+    from gcl.evaluate import _finite_or_none
 
     first = rows[0][2]
     return json.dumps({
         "split": first.split, "policy": first.policy, "episodes_per_map": first.episodes_per_map,
-        "runs": [{"group": g, "run": run, "tasks": r.tasks, "summary": {k: finite(v) for k, v in r.summary.items()}}
+        "runs": [{"group": g, "run": run, "tasks": r.tasks, "summary": _finite_or_none(r.summary)}
                  for g, run, r in rows],
-        "groups": {g: {k: {s: finite(v) for s, v in st.items()} for k, st in stats.items()}
-                   for g, stats in groups.items()},
+        "groups": {g: {k: _finite_or_none(st) for k, st in stats.items()} for g, stats in groups.items()},
     }, indent=2)
 
 
@@ -242,7 +239,11 @@ def main(argv: list[str]) -> int:
         print(result.to_json() if args.json else result.to_markdown(), end="" if not args.json else "\n")
         return 0
     from gcl.experiment import aggregate
+    from gcl.runs import resolve_checkpoint
 
+    for _, runs in groups:  # every target is a run with a checkpoint, before any is evaluated
+        for run in runs:
+            resolve_checkpoint(run)
     rows = [(group, run, evaluate_target(run, args)[0]) for group, runs in groups for run in runs]
     stats = {group: aggregate([r.summary for g, _, r in rows if g == group]) for group, _ in groups}
     print(runs_json(rows, stats) if args.json else runs_markdown(rows, stats), end="\n" if args.json else "")

@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit-s", type=float, default=None, metavar="T",
                    help="after T seconds start no method and stop the one training at its next iteration "
                         "boundary with a checkpoint (leave room for building one method's trainer and its "
-                        "final test)")
+                        "final test); the first unfinished method trains at least one iteration")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="Hydra overrides of every run")
     return p
 
