@@ -522,7 +522,8 @@ class Trainer:
         else:
             self.env.reset()
         self.loggers = [RunLogger(run.root, c.logger, run.root.name,
-                                  wandb_id=None if states is None else state.get("wandb_id"))
+                                  wandb_id=None if states is None else state.get("wandb_id"),
+                                  job_type=c.method.name, tags=(c.method.name, f"seed={c.seed}"))
                         for run, c, state in zip(self.runs, self.cfgs, states or [None] * len(self.runs))]
         self.logger = self.loggers[0]
         for logger in self.loggers:
@@ -695,6 +696,7 @@ class Trainer:
             results = self.evaluate_seeds("test", episodes_per_map=tcfg.eval_episodes_per_map)
             for i, (run, result) in enumerate(zip(self.runs, results)):
                 result.save(run.eval_dir, "test")
+                self.loggers[i].log_summary({f"test/{k}": v for k, v in result.summary.items()})
                 rows[i] = {**rows[i], **{f"test/{k}": v for k, v in result.summary.items()}}
         return rows if self.batched else rows[0]
 
