@@ -1,17 +1,19 @@
 # @package _global_
-# The GPU default: thousands of envs on MJX, short rollouts, 80 gradient steps per batch
-# (aim: Base RL >= 76% test success within about 10 minutes on one H100).
+# The GPU default: thousands of envs on MJX, short rollouts, 80 gradient steps per batch.
+# 300 iterations = 19.7 M student env-steps (2048 envs x 32 steps x 300), past where Base RL's
+# validation success levels off (docs/training.md). Seeds batch: seeds=[0,1,2,3,4] trains five at once.
 env:
   backend: mjx
   num_envs: 2048
-  check_actions: false   # TanhNormal actions are inside the spec by construction
+  check_actions: false   # squashed-Gaussian actions are inside the spec by construction
   train_time_limit_s: 20 # training episodes end at 20 s (a success takes ~6 s); evaluation keeps BARN's 100 s
 trainer:
-  iterations: 5000
-  time_budget_s: 540     # 9 minutes of training, then the test-split evaluation
+  iterations: 300
   frames_per_env: 32
-  eval_interval: 50
-  checkpoint_interval: 50
+  eval_interval: 25
+  checkpoint_interval: 25
 ppo:
   minibatch_size: 4096   # 16 minibatches x 5 epochs = 80 gradient steps per 65 k-transition batch
   anneal_lr: true
+compile:
+  cudagraphs: true       # the policy's network and the PPO minibatch step replayed as CUDA graphs
