@@ -50,7 +50,18 @@ from barn_nav.sim.config import SimConfig, check_fields, setting
 OBS_KEYS: tuple[str, str, str] = ("lidar", "goal", "velocity")
 
 #: Gauss-Hermite nodes and weights of the entropy's expectation over the pre-squash Gaussian
-_HERMITE_NODES, _HERMITE_WEIGHTS = (torch.as_tensor(a, dtype=torch.float32) for a in np.polynomial.hermite.hermgauss(16))
+_HERMITE = tuple(torch.as_tensor(a, dtype=torch.float32) for a in np.polynomial.hermite.hermgauss(16))
+_HERMITE_ON: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _hermite(device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """The quadrature's ``(nodes, weights / sqrt(pi))`` on ``device``, copied there once (a host-to-device
+    copy cannot be captured in a CUDA graph; the warm-up calls before a capture fill this cache)."""
+    key = (device, dtype)
+    if key not in _HERMITE_ON:
+        nodes, weights = _HERMITE
+        _HERMITE_ON[key] = (nodes.to(device, dtype), (weights / math.sqrt(math.pi)).to(device, dtype))
+    return _HERMITE_ON[key]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,8 +295,7 @@ class SquashedNormal(D.Distribution):
         return (normal - self._log_abs_det(u)).sum(-1)
 
     def entropy(self) -> torch.Tensor:
-        nodes = _HERMITE_NODES.to(self.loc.device, self.loc.dtype)
-        weights = _HERMITE_WEIGHTS.to(self.loc.device, self.loc.dtype) / math.sqrt(math.pi)
+        nodes, weights = _hermite(self.loc.device, self.loc.dtype)
         u = self.loc.unsqueeze(-1) + math.sqrt(2.0) * self.scale.unsqueeze(-1) * nodes  # [*B, A, Q]
         jacobian = torch.log(self.half) + (self._log_tanh_slope(u) * weights).sum(-1)
         gaussian = 0.5 * math.log(2 * math.pi * math.e) + torch.log(self.scale)
