@@ -109,29 +109,29 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 
 class SeedRNG:
-    """One seed's host RNG streams (python, numpy, torch CPU), in use only inside :meth:`active`.
+    """One seed's host RNG streams (python, numpy, torch CPU and CUDA), in use only inside :meth:`active`.
 
-    A run of ``S`` seeds in one process has one global RNG; each seed's host-side work (its
-    curriculum's teacher and decoder draws, its networks' initialisation) runs inside its
+    A run of ``S`` seeds in one process has one global RNG; each seed's work that draws from it
+    (its curriculum's teacher and decoder draws, its networks' initialisation) runs inside its
     ``active()`` block, which swaps the seed's streams in and back out, so every seed draws the
-    numbers it would draw alone (seeded by :func:`seed_everything`).
+    numbers it would draw alone (seeded by :func:`seed_everything`). The collection's action noise
+    does not use it (:class:`~gcl.models.SeededSampler`).
     """
 
     def __init__(self, seed: int):
-        with torch.random.fork_rng(devices=[]):
-            outer = rng_state(cuda=False)
-            seed_everything(seed)
-            self.state = rng_state(cuda=False)
-            set_rng_state(outer)
+        outer = rng_state()
+        seed_everything(seed)
+        self.state = rng_state()
+        set_rng_state(outer)
 
     @contextlib.contextmanager
     def active(self):
-        outer = rng_state(cuda=False)
+        outer = rng_state()
         set_rng_state(self.state)
         try:
             yield
         finally:
-            self.state = rng_state(cuda=False)
+            self.state = rng_state()
             set_rng_state(outer)
 
 
@@ -479,25 +479,25 @@ class Trainer:
             torch.set_num_threads(tcfg.torch_threads)
         self.rngs = [SeedRNG(seed) for seed in self.seeds]
 
-        # tasks and curricula
+        # tasks, env, curricula
         self.splits = task_splits(load_taskset(cfg.env.taskset), cfg.env.val_fraction, cfg.env.val_seed)
         self.num_slots = cfg.env.num_envs
+        agents = 2 if cfg.method.antagonist else 1
+        self.num_envs = len(self.seeds) * agents * self.num_slots
+        self.base_env = make_base_env(vars(cfg.env), self.num_envs, self.splits["train"].grids, cfg.seed,
+                                      time_limit_s=cfg.env.train_time_limit_s)
+        device = self.base_env.device
         from gcl.curriculum import build_curriculum
 
         self.curricula = []
         for seed, rng in zip(self.seeds, self.rngs):
             with rng.active():
-                self.curricula.append(build_curriculum(cfg.method, self.splits["train"], self.num_slots, "cpu", seed))
+                self.curricula.append(build_curriculum(cfg.method, self.splits["train"], self.num_slots, device, seed))
         self.curriculum = self.curricula[0]
-        agents = 2 if self.curriculum.uses_antagonist else 1
-        self.num_envs = len(self.seeds) * agents * self.num_slots
 
         # env stack, agents, policy
-        self.base_env = make_base_env(vars(cfg.env), self.num_envs, self.splits["train"].grids, cfg.seed,
-                                      time_limit_s=cfg.env.train_time_limit_s)
         self.env = CurriculumEnv(self.base_env, self.curricula, self.rngs)
         compiling = cfg.compile
-        device = self.base_env.device
         agent_kwargs = {"compile": compiling.torch_compile_kwargs() if compiling.update else None,
                         "cudagraphs": compiling.cudagraphs}
         initialisers = [rng.active for rng in self.rngs]

@@ -226,7 +226,8 @@ def build_curriculum(cfg: MethodConfig, real_tasks: TaskSet, num_slots: int, dev
         cfg: the method; see the module docstring.
         real_tasks: the real training tasks (e.g. ``default_taskset().subset("train")``).
         num_slots: M, task slots; the env batch is ``M`` (no antagonist) or ``2 M``.
-        device: where the teacher's networks live.
+        device: where the teacher's networks and the task VAE live (the training device: the
+            boundary's decodes and teacher updates are many small kernels).
         seed: seeds every random draw of the curriculum.
     """
     if len(real_tasks) == 0:
@@ -239,7 +240,7 @@ def build_curriculum(cfg: MethodConfig, real_tasks: TaskSet, num_slots: int, dev
         sampler = OrderedTaskSampler(tasks, torch.from_numpy(_difficulty(real_tasks)), cfg.ordered.start_fraction,
                                      cfg.ordered.end_fraction, seed=seed)
     else:
-        vae, train_grids, _ = TaskVAE.load(resolve_path(cfg.vae.checkpoint))
+        vae, train_grids, _ = TaskVAE.load(resolve_path(cfg.vae.checkpoint), device=device)
         decode = DecodeConfig(repair_tries=cfg.vae.repair_tries, repair_sigma=cfg.vae.repair_sigma)
         decoder = TaskDecoder(vae, train_grids, decode, generator=torch.Generator().manual_seed(seed + 3))
         teacher = Teacher(vae.latent_dim, num_slots, cfg.teacher, device=device, seed=seed + 2)
