@@ -3,10 +3,10 @@
 An experiment directory (``gcl experiment paper`` writes one) holds one run directory
 (:mod:`gcl.runs`) per method and seed, and optionally ``experiment.json``::
 
-    EXP/experiment.json          methods, seeds, preset, overrides, commit, device and the commands
-                                 that ran it ({"argv", "start", "wall_s", "device"} each)
+    EXP/experiment.json          methods, seeds, preset, overrides, git, protocol and the commands
+                                 that ran it ({"argv", "started", "wall_s", "device", ...} each)
     EXP/<method>/s<seed>/        a gcl train run: config.yaml, meta.json, metrics.csv,
-                                 eval/test.json, media/tasks_XXX.{png,npz}
+                                 eval/test.json, media/tasks_XXX.npz (the task snapshots)
 
 :func:`load_experiment` reads it (:class:`Experiment`); :func:`write_report` writes
 ``<out>/<name>.md``, ``<out>/<name>.json`` (the numbers of every table) and the figures
@@ -121,7 +121,7 @@ LEARNING_SPEED_FRACTION = 0.8
 SMOOTH_FRACTION = 0.02
 #: the column of cumulative student env-steps (x of the curves); without it: frames / agents per slot
 STUDENT_STEPS = "perf/student_env_steps"
-#: the percentages of training of the task snapshots (media/tasks_XXX.*)
+#: the percentages of training of the task snapshots (media/tasks_XXX.npz)
 SNAPSHOT_PERCENTS = tuple(int(round(100 * f)) for f in SNAPSHOT_FRACTIONS)
 #: most tasks per snapshot drawn in the environment figure
 SNAPSHOT_TASKS_SHOWN = 4
@@ -573,18 +573,19 @@ def _unique(values: Iterable) -> list:
 
 def provenance(exp: Experiment) -> dict:
     """What made the experiment: ``command`` (first command, shell quoted), ``commands`` (count),
-    ``commits`` / ``dirty`` / ``devices`` / ``hosts`` (unique values over experiment.json and
-    every run's meta.json), ``date`` (the first command's or run's start day)."""
+    ``commits`` / ``dirty`` / ``devices`` / ``hosts`` (unique values over experiment.json, its commands
+    and every run's meta.json), ``date`` (the first command's or run's start day)."""
     info, metas = exp.info, [r.meta for r in exp.all_runs()]
     commands = [c for c in info.get("commands") or [] if isinstance(c, dict)]
-    commits = _unique([info.get("commit"), *((m.get("git") or {}).get("commit") for m in metas)])
-    devices = _unique([info.get("device"), *(c.get("device") for c in commands), *(m.get("device") for m in metas)])
-    starts = sorted(_unique([*(c.get("start") for c in commands), *(m.get("started") for m in metas)]), key=str)
+    gits = [g for g in (info.get("git"), *(c.get("git") for c in commands), *(m.get("git") for m in metas))
+            if isinstance(g, dict)]
+    devices = _unique([*(c.get("device") for c in commands), *(m.get("device") for m in metas)])
+    starts = sorted(_unique([*(c.get("started") for c in commands), *(m.get("started") for m in metas)]), key=str)
     return {
         "command": shlex.join(str(a) for a in commands[0]["argv"]) if commands and commands[0].get("argv") else None,
         "commands": len(commands),
-        "commits": commits,
-        "dirty": any((m.get("git") or {}).get("dirty") for m in metas),
+        "commits": _unique(g.get("commit") for g in gits),
+        "dirty": any(g.get("dirty") for g in gits),
         "devices": devices,
         "hosts": _unique(m.get("host") for m in metas),
         "date": str(starts[0])[:10] if starts else None,
@@ -592,14 +593,14 @@ def provenance(exp: Experiment) -> dict:
 
 
 def figure_note(prov: dict) -> str:
-    """The line each figure carries: command, commit, card and date."""
+    """The note each figure carries: commit, card, date and command (wrapped to the figure by :func:`_save`)."""
     command = prov["command"] or "gcl train runs"
     if prov["commands"] > 1:
         command += f" ({prov['commands']} commands)"
     commit = ", ".join(c[:10] for c in prov["commits"]) or "commit not recorded"
     commit += " (dirty)" if prov["dirty"] else ""
     device = ", ".join(str(d) for d in prov["devices"]) or "device not recorded"
-    return f"{command} | commit {commit} | {device} | {prov['date'] or 'date not recorded'}"
+    return f"commit {commit} | {device} | {prov['date'] or 'date not recorded'} | {command}"
 
 
 # ---------------------------------------------------------------- figures
@@ -657,9 +658,17 @@ def _new_figure(width: float, height: float):
     return Figure(figsize=(width, height), dpi=110, layout="constrained")
 
 
+#: font size (pt) of the note under each figure
+NOTE_FONTSIZE = 6
+
+
 def _save(fig, path: Path, note: str) -> Path:
-    fig.text(0.005, 0.002, note, fontsize=6, color="#555555", ha="left", va="bottom")
-    fig.get_layout_engine().set(h_pad=0.12)
+    """Write ``fig`` as a PNG with ``note`` under it, wrapped to the figure's width (the layout makes room)."""
+    import textwrap
+
+    chars = max(40, int(fig.get_figwidth() * 72 / (0.6 * NOTE_FONTSIZE)))  # a character is about 0.6 em wide
+    fig.supxlabel(textwrap.fill(note, chars, break_on_hyphens=False), x=0.005, ha="left",
+                  fontsize=NOTE_FONTSIZE, color="#555555", linespacing=1.2)
     with atomic_open(path, "wb") as fh:
         fig.savefig(fh, format="png")
     return path
@@ -702,77 +711,61 @@ def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str,
     return _save(fig, path, note)
 
 
-def _snapshot(run: SeedRun, pct: int) -> tuple[str, Any] | None:
-    """``("grids", [k, 30, 30] bool)`` from media/tasks_XXX.npz, else ``("png", image)``, else None."""
+def _snapshot(run: SeedRun, pct: int) -> np.ndarray | None:
+    """``[k, 30, 30]`` bool: the task grids of media/tasks_XXX.npz (the trainer's snapshot at ``pct`` % of
+    training), None when the run has no such file."""
     npz = run.run.media / f"tasks_{pct:03d}.npz"
-    png = run.run.media / f"tasks_{pct:03d}.png"
-    if npz.is_file():
-        try:
-            with np.load(npz) as data:
-                grids = np.asarray(data["grids"], dtype=bool)
-        except (OSError, ValueError, KeyError) as exc:
-            raise UserError(f"{npz}: not a task snapshot ({exc.__class__.__name__}: {exc})") from None
-        if grids.ndim != 3 or grids.shape[1:] != (30, 30):
-            raise UserError(f"{npz}: grids has shape {list(grids.shape)}, expected [k, 30, 30]")
-        return "grids", grids
-    if png.is_file():
-        import matplotlib.image
-
-        return "png", matplotlib.image.imread(png)
-    return None
+    if not npz.is_file():
+        return None
+    try:
+        with np.load(npz) as data:
+            grids = np.asarray(data["grids"], dtype=bool)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UserError(f"{npz}: not a task snapshot ({exc.__class__.__name__}: {exc})") from None
+    if grids.ndim != 3 or grids.shape[1:] != (30, 30):
+        raise UserError(f"{npz}: grids has shape {list(grids.shape)}, expected [k, 30, 30]")
+    return grids
 
 
 def draw_environments(run: SeedRun, path: Path, note: str, tasks_shown: int = SNAPSHOT_TASKS_SHOWN) -> dict | None:
     """The paper's Fig. 5 (left): the tasks ``run`` trained on at 25/50/75/100 % of training, one row each.
 
-    From ``media/tasks_XXX.npz`` each task is drawn by :func:`barn_nav.maps.render.draw_task` with its
-    shortest path, and the row is titled with the tasks' mean shortest path length and obstacle
-    density; a run without the npz files shows its ``tasks_XXX.png`` pictures instead. Returns
-    ``{"path", "source": "grids"|"png", "rows": {pct: {"path_length", "density", "tasks"}}}`` or None
-    when the run has no snapshot.
+    From ``media/tasks_XXX.npz``, each task is drawn by :func:`barn_nav.maps.render.draw_task` with its
+    shortest path; the row gives the tasks' mean shortest path length and obstacle density. Returns
+    ``{"path", "rows": {pct: {"path_length", "density", "tasks"}}}`` (a row per snapshot the run has), or
+    None when it has none.
     """
-    snaps = [(pct, s) for pct in SNAPSHOT_PERCENTS if (s := _snapshot(run, pct)) is not None]
+    snaps = [(pct, g) for pct in SNAPSHOT_PERCENTS if (g := _snapshot(run, pct)) is not None]
     if not snaps:
         return None
-    source = "grids" if all(kind == "grids" for _, (kind, _) in snaps) else "png"
+    import torch
+
+    from barn_nav.maps.paths import shortest_paths
+    from barn_nav.maps.render import draw_task
+    from gcl.curriculum.methods import interior_density
+
+    cols = max(1, min(tasks_shown, max(len(g) for _, g in snaps)))
+    fig = _new_figure(2.0 * cols, 2.5 * len(snaps) + 0.3)
+    axes = fig.subplots(len(snaps), cols, squeeze=False)
     rows = {}
-    if source == "grids":
-        import torch
-
-        from barn_nav.maps.paths import shortest_paths
-        from barn_nav.maps.render import draw_task
-        from gcl.curriculum.methods import interior_density
-
-        cols = max(1, min(tasks_shown, max(len(g) for _, (_, g) in snaps)))
-        fig = _new_figure(2.0 * cols, 2.5 * len(snaps) + 0.3)
-        axes = fig.subplots(len(snaps), cols, squeeze=False)
-        for row, (pct, (_, grids)) in zip(axes, snaps):
-            grids = grids[:cols]
-            lengths, paths = shortest_paths(grids)
-            density = interior_density(torch.as_tensor(grids)).numpy()
-            finite = lengths[np.isfinite(lengths)]
-            rows[pct] = {"tasks": int(len(grids)), "path_length": float(finite.mean()) if len(finite) else None,
-                         "density": float(density.mean())}
-            for i, ax in enumerate(row):
-                if i < len(grids):
-                    draw_task(grids[i], ax=ax, path=paths[i])
-                    if ax.get_legend() is not None:
-                        ax.get_legend().remove()
-                    ax.set_title(f"path {lengths[i]:.1f} m, density {density[i]:.2f}", fontsize=7)
-                ax.set_axis_off()
-            row[0].text(-0.08, 0.5, f"{pct}%", transform=row[0].transAxes, rotation=90, ha="right", va="center",
-                        fontsize=11, weight="bold")
-    else:
-        fig = _new_figure(8.0, 2.6 * len(snaps) + 0.3)
-        axes = fig.subplots(len(snaps), 1, squeeze=False)[:, 0]
-        for ax, (pct, (kind, image)) in zip(axes, snaps):
-            if kind == "png":
-                ax.imshow(image)
-            ax.set_title(f"{pct}% of training", fontsize=9)
+    for row, (pct, grids) in zip(axes, snaps):
+        grids = grids[:cols]
+        lengths, paths = shortest_paths(grids)
+        density = interior_density(torch.as_tensor(grids)).numpy()
+        finite = lengths[np.isfinite(lengths)]
+        rows[pct] = {"tasks": int(len(grids)), "path_length": float(finite.mean()) if len(finite) else None,
+                     "density": float(density.mean())}
+        for i, ax in enumerate(row):
+            if i < len(grids):
+                draw_task(grids[i], ax=ax, path=paths[i])
+                if ax.get_legend() is not None:
+                    ax.get_legend().remove()
+                ax.set_title(f"path {lengths[i]:.1f} m, density {density[i]:.2f}", fontsize=7)
             ax.set_axis_off()
-            rows[pct] = {"tasks": None, "path_length": None, "density": None}
+        row[0].text(-0.08, 0.5, f"{pct}%", transform=row[0].transAxes, rotation=90, ha="right", va="center",
+                    fontsize=11, weight="bold")
     fig.suptitle(f"Tasks {method_label(run.method)} trained on (seed {run.seed})", fontsize=10)
-    return {"path": _save(fig, path, note), "source": source, "rows": rows}
+    return {"path": _save(fig, path, note), "rows": rows}
 
 
 def draw_difficulty(exp: Experiment, table: dict[str, dict[str, Stat]], path: Path, note: str) -> Path | None:
@@ -995,16 +988,13 @@ def _md_environments(data: dict, figures: dict[str, str | None]) -> list[str]:
     env = data["environments"]
     lines = ["## Environments GCL generated (paper Fig. 5)", ""]
     if env is None:
-        return lines + ["No GCL run with task snapshots.", ""]
+        return lines + ["(no data for this figure: no GCL run has task snapshots, media/tasks_XXX.npz)", ""]
     shares = ", ".join(f"{p}%" for p in env["rows"])
-    if env["source"] == "grids":
-        detail = ", with their shortest paths: " + "; ".join(
-            f"{p}%: mean path {_num(r['path_length'], 2)} m, density {_num(r['density'], 3)}"
-            for p, r in env["rows"].items()) + "."
-    else:
-        detail = " (the run's own pictures: it saved no task grids)."
+    detail = "; ".join(f"{p}%: mean path {_num(r['path_length'], 2)} m, density {_num(r['density'], 3)}"
+                       for p, r in env["rows"].items())
     return lines + [f"Tasks {method_label(env['method'])} (seed {env['seed']}) was training on at {shares} of "
-                    f"training{detail}", "", *_md_image(figures, "environments", "tasks GCL generated")]
+                    f"training, with their shortest paths: {detail}.", "",
+                    *_md_image(figures, "environments", "tasks GCL generated")]
 
 
 def _md_difficulty(data: dict, figures: dict[str, str | None]) -> list[str]:
@@ -1040,7 +1030,7 @@ def _md_hardware(exp: Experiment, data: dict) -> list[str]:
     lines += [f"{len(commands)} command(s), {_num(total / 60, 1)} min of wall time in all:", ""]
     return lines + _table(["#", "Command", "Start", "Wall time (s)", "Device"],
                           [[str(i + 1), f"`{shlex.join(str(a) for a in c.get('argv') or [])}`",
-                            str(c.get("start", "-")), _num(c.get("wall_s"), 1), str(c.get("device", "-"))]
+                            str(c.get("started", "-")), _num(c.get("wall_s"), 1), str(c.get("device", "-"))]
                            for i, c in enumerate(commands)], "rllrl") + [""]
 
 

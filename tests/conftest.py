@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import io
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -25,6 +31,49 @@ def taskset_path(tmp_path_factory):
     ts.path_length = lengths.astype(np.float32)
     ts.split = np.where(np.arange(len(ts)) % 3 == 2, 1, 0).astype(np.int8)
     return ts.save(tmp_path_factory.mktemp("tasks") / "tasks.npz")
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperExperiment:
+    """A tiny paper experiment trained by two ``gcl experiment`` commands (:func:`paper_experiment`).
+
+    Attributes:
+        root: the experiment directory after both commands: 7 methods x seeds 0, 1, finished.
+        interrupted: a copy of it made after the first command (GCL stopped with a checkpoint).
+        argv: the second command's arguments (after ``gcl``); the first added ``--time-limit-s 0``.
+        overrides: the ``key=value`` overrides in ``argv``.
+        outputs: the two commands' stdout.
+    """
+
+    root: Path
+    interrupted: Path
+    argv: list[str]
+    overrides: list[str]
+    outputs: tuple[str, str]
+
+
+@pytest.fixture(scope="session")
+def paper_experiment(taskset_path, tmp_path_factory) -> PaperExperiment:
+    """``gcl experiment paper --preset smoke --seeds 2`` with tiny sizes (validation every iteration), trained
+    once per session on the CPU: the first command stops at its (past) deadline inside the first method, the
+    second resumes it and trains the rest. Tests only read it; a test that changes it works on a copy."""
+    from gcl.cli import main
+    from test_experiment import tiny
+
+    base = tmp_path_factory.mktemp("paper")
+    root = base / "exp"
+    overrides = tiny(taskset_path, "trainer.eval_interval=1", "trainer.eval_max_maps=2", "trainer.snapshot_tasks=2")
+    argv = ["experiment", "paper", "--preset", "smoke", "--seeds", "2", "--out", str(root), *overrides]
+
+    def command(args: list[str]) -> str:
+        with contextlib.redirect_stdout(io.StringIO()) as out:
+            assert main(args) == 0, out.getvalue()
+        return out.getvalue()
+
+    first = command([*argv, "--time-limit-s", "0"])
+    interrupted = shutil.copytree(root, base / "interrupted")
+    second = command(argv)
+    return PaperExperiment(root, interrupted, argv, overrides, (first, second))
 
 
 class HostReads(TorchDispatchMode):

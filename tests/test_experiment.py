@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import signal
 import struct
 import subprocess
@@ -27,7 +28,9 @@ TINY = [
 
 
 def tiny(taskset_path, *extra):
-    return [*TINY, f"env.taskset={taskset_path}", *extra]
+    """:data:`TINY` on the task file, then ``extra`` (which replaces TINY's override of the same key)."""
+    keys = {e.split("=", 1)[0] for e in extra}
+    return [*(o for o in TINY if o.split("=", 1)[0] not in keys), f"env.taskset={taskset_path}", *extra]
 
 
 def one_error_line(capsys) -> str:
@@ -41,29 +44,27 @@ def record(exp):
     return json.loads((exp / "experiment.json").read_text())
 
 
-def test_paper_experiment_end_to_end_interrupted_resumed_and_skipped(taskset_path, tmp_path, capsys):
-    """``gcl experiment paper --preset smoke --seeds 2``: the first command stops at its (past) deadline inside
-    the first method; the second resumes it and trains the rest; the third skips all; another seed count is refused."""
-    exp = tmp_path / "exp"
-    argv = ["experiment", "paper", "--preset", "smoke", "--seeds", "2", "--out", str(exp), *tiny(taskset_path)]
-    assert gcl_main([*argv, "--time-limit-s", "0"]) == 0
-    out = capsys.readouterr().out
-    assert "[1/7] gcl: stopped with a checkpoint" in out and "remaining: gcl, base_rl" in out
-    assert "continue with: gcl experiment paper" in out
-    assert (exp / "gcl" / "s0" / "checkpoints" / "last.pt").is_file()
-    assert not list(exp.rglob("test.json")) and not (exp / "base_rl").exists()
-    assert method_state(exp, "gcl", [0, 1]) == "interrupted"
-    (first,) = record(exp)["commands"]
+def test_paper_experiment_end_to_end_interrupted_resumed_and_skipped(paper_experiment, tmp_path, capsys):
+    """``gcl experiment paper --preset smoke --seeds 2`` (:func:`conftest.paper_experiment`): the first command
+    stops at its (past) deadline inside the first method; the second resumes it and trains the rest; a third
+    skips all; another seed count is refused."""
+    first_out, second_out = paper_experiment.outputs
+    assert "[1/7] gcl: stopped with a checkpoint" in first_out and "remaining: gcl, base_rl" in first_out
+    assert "continue with: gcl experiment paper" in first_out
+    stopped = paper_experiment.interrupted
+    assert (stopped / "gcl" / "s0" / "checkpoints" / "last.pt").is_file()
+    assert not list(stopped.rglob("test.json")) and not (stopped / "base_rl").exists()
+    assert method_state(stopped, "gcl", [0, 1]) == "interrupted"
+    (first,) = record(stopped)["commands"]
     assert first["status"] == "time limit" and first["trained"] == ["gcl"] and first["finished"] == []
     assert first["remaining"] == list(METHODS)
 
-    assert gcl_main(argv) == 0
-    out = capsys.readouterr().out
-    assert "[1/7] gcl: resuming seeds [0, 1]" in out and "all 7 methods finished (2 commands" in out
+    exp, argv = paper_experiment.root, paper_experiment.argv
+    assert "[1/7] gcl: resuming seeds [0, 1]" in second_out and "all 7 methods finished (2 commands" in second_out
     rec = record(exp)
     assert {k: rec[k] for k in ("name", "methods", "seeds", "preset")} == {
         "name": "paper", "methods": list(METHODS), "seeds": [0, 1], "preset": "smoke"}
-    assert rec["overrides"] == tiny(taskset_path)
+    assert rec["overrides"] == paper_experiment.overrides
     assert set(rec["git"]) == {"commit", "dirty"}  # git_info of the checkout (None outside one)
     assert rec["protocol"] == {"iterations": 2, "student_envs": 2, "frames_per_env": 12, "student_env_steps": 48}
     second = rec["commands"][1]
@@ -80,9 +81,12 @@ def test_paper_experiment_end_to_end_interrupted_resumed_and_skipped(taskset_pat
             assert (cfg.method.name, cfg.seed, cfg.trainer.iterations) == (method, seed, 2)
             assert cfg.logger.group == "exp" and cfg.trainer.time_budget_s is None
             assert [int(r.split(",")[0]) for r in (run / "metrics.csv").read_text().splitlines()[1:]] == [1, 2]
-            assert (run / "media" / "tasks_100.png").is_file()
+            assert (run / "media" / "tasks_100.png").is_file() and (run / "media" / "tasks_100.npz").is_file()
     assert [r.root.name for r in experiment_runs(exp)["clutr"]] == ["s0", "s1"]
 
+    exp = tmp_path / "exp"  # the commands below change the record: on a copy
+    shutil.copytree(paper_experiment.root, exp, ignore=shutil.ignore_patterns("checkpoints"))
+    argv = [*argv[:7], str(exp), *argv[8:]]
     assert gcl_main(argv) == 0
     assert "[7/7] gcl_wo_perf: finished before, skipped" in capsys.readouterr().out
     third = record(exp)["commands"][2]
