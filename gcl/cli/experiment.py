@@ -35,27 +35,37 @@ def _seed_list(text: str) -> list[int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from gcl.experiment import EXPERIMENTS, METHODS
+    from gcl.experiment import EXPERIMENTS, METHODS, RESERVED_KEYS
+    from gcl.resources import config_path
 
+    presets = ", ".join(sorted(p.stem for p in config_path("preset").glob("*.yaml")))
     p = _Parser(prog="gcl experiment", description=(
         "Train every method of an experiment (paper: " + ", ".join(METHODS) + ") with several seeds, each run "
         "ending with its test-split evaluation, into one directory: DIR/experiment.json and "
-        "DIR/<method>/s<seed>/ run directories. Every method gets the same config but its method group "
-        "(same preset, overrides and trainer.iterations, so the same student env-steps). Running the same "
-        "command again skips finished methods, resumes interrupted ones and starts the rest."))
+        "DIR/<method>/s<seed>/ run directories (a method's seeds train together, as one batch). Every method "
+        "gets the same config but its method group (same preset, overrides and trainer.iterations, so the same "
+        "student env-steps). Running the same command again skips finished methods, resumes interrupted ones "
+        "and starts the rest; a later command on the same DIR must give the same seeds, methods, preset and "
+        "overrides. gcl report DIR writes the tables and figures."),
+        epilog="exit status: 0 finished, or stopped at --time-limit-s (it prints the command that continues); "
+               "2 bad input; 128 + signal after SIGINT/SIGTERM (checkpoints saved; the same command continues)")
     p.add_argument("name", choices=sorted(EXPERIMENTS), help="the experiment")
     seeds = p.add_mutually_exclusive_group()
     seeds.add_argument("--seeds", type=int, default=None, metavar="N", help="seeds 0..N-1 (default 5)")
     seeds.add_argument("--seed-list", type=_seed_list, default=None, metavar="S,S,..", help="these seeds")
     p.add_argument("--out", default=None, metavar="DIR", help="the experiment directory (default runs/<name>)")
     p.add_argument("--preset", default="auto",
-                   help="the preset of every run (auto: fast with CUDA, else smoke; recorded resolved)")
-    p.add_argument("--methods", default=None, metavar="M,M,..", help="train only these methods (default: all)")
+                   help=f"the preset of every run: {presets}, or auto (fast with CUDA, else smoke; recorded "
+                        f"resolved; default auto)")
+    p.add_argument("--methods", default=None, metavar="M,M,..",
+                   help="the experiment's methods, a subset of its own (default: all)")
     p.add_argument("--time-limit-s", type=float, default=None, metavar="T",
                    help="after T seconds start no method and stop the one training at its next iteration "
                         "boundary with a checkpoint (leave room for building one method's trainer and its "
                         "final test); the first unfinished method trains at least one iteration")
-    p.add_argument("overrides", nargs="*", metavar="key=value", help="Hydra overrides of every run")
+    p.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="Hydra overrides of every run (not " + ", ".join(f"{k}=" for k in RESERVED_KEYS)
+                        + ": the experiment sets those)")
     return p
 
 

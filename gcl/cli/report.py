@@ -21,7 +21,8 @@ DESCRIPTION = (
     "the curriculum-progression, learning-curve, environment and per-difficulty figures, and the hardware, "
     "commit, commands and wall times. Writes DIR/NAME.md, its figures DIR/NAME/*.png (relative links, so DIR "
     "can be copied as it is: --out docs gives docs/results.md and docs/results/*.png) and the numbers "
-    "DIR/NAME.json."
+    "DIR/NAME.json. Methods and seeds not run or unfinished are listed as missing (the tables count finished "
+    "runs only); a GCL run without task snapshots (media/tasks_XXX.npz) leaves the environment figure out."
 )
 
 
