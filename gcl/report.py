@@ -178,15 +178,9 @@ class SeedRun:
     test: dict | None
 
     @property
-    def agents_per_slot(self) -> int:
-        return 2 if self.config.get("method", {}).get("antagonist") else 1
-
-    @property
     def student_steps(self) -> np.ndarray:
-        """``[iterations]`` cumulative student env-steps (``perf/student_env_steps``, else frames / agents)."""
-        if STUDENT_STEPS in self.metrics:
-            return self.metrics[STUDENT_STEPS]
-        return self.metrics.get("frames", np.zeros(0)) / self.agents_per_slot
+        """``[iterations]`` cumulative student env-steps (``perf/student_env_steps``; empty if not logged)."""
+        return self.metrics.get(STUDENT_STEPS, np.zeros(0))
 
     def series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """``(student env-steps, values)`` of the rows where ``key`` was logged (finite)."""

@@ -135,6 +135,14 @@ class SeedRNG:
             set_rng_state(outer)
 
 
+def device_name(env_cfg) -> str:
+    """The card (or ``cpu``) a run's env and networks use, for ``meta.json``."""
+    from barn_nav.env import default_device
+
+    device = torch.device(env_cfg.device) if env_cfg.device else default_device(env_cfg.backend)
+    return torch.cuda.get_device_name(device) if device.type == "cuda" else device.type
+
+
 def sampler_generators(seeds: Sequence[int], agent: int, device) -> list[torch.Generator]:
     """The action-noise generators of one agent (0 student, 1 antagonist), one per seed, on ``device``."""
     return [torch.Generator(device=device).manual_seed(int(np.random.SeedSequence([seed, agent]).generate_state(1)[0]))
@@ -469,7 +477,8 @@ class Trainer:
             self.cfgs = [seed_config(cfg, seed, run) for seed, run in zip(seeds, self.runs)]
             for seed_cfg, run in zip(self.cfgs, self.runs):
                 write_text_atomic(run.config, to_yaml(seed_cfg))
-                write_meta(run, REPO_ROOT, {"seeds_batched": list(seeds)} if self.batched else None)
+                write_meta(run, REPO_ROOT, {"device": device_name(cfg.env),
+                                            **({"seeds_batched": list(seeds)} if self.batched else {})})
         self.cfg = cfg = self.cfgs[0]
         self.seeds = [c.seed for c in self.cfgs]
         self._check_seeds_agree()
