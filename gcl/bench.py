@@ -1,6 +1,6 @@
 """The method's benchmarks, and the env stack that ``gcl bench env`` times.
 
-:func:`training_stack` is the env stack ``gcl train`` collects from (:class:`gcl.trainer.CurriculumEnv`
+:func:`training_stack` is the env stack ``gcl train`` collects from (:class:`gcl.env_stack.CurriculumEnv`
 with Base RL's curriculum) over a ``BarnNavEnv``; ``gcl bench env`` and ``gcl bench parts`` pass it to
 the world's benchmarks (:mod:`barn_nav.bench`), so they time the calls a training step makes.
 
@@ -19,7 +19,7 @@ import numpy as np
 
 
 def training_stack(env, seed: int = 0):
-    """The env stack of ``gcl train`` (:class:`gcl.trainer.CurriculumEnv`) over ``env``, a ``BarnNavEnv``.
+    """The env stack of ``gcl train`` (:class:`gcl.env_stack.CurriculumEnv`) over ``env``, a ``BarnNavEnv``.
 
     The curriculum is Base RL's (``build_curriculum`` of the default ``MethodConfig``: a uniform
     real task per episode, drawn on the device, ``seed`` its generator's) over the env's task pool.
@@ -27,7 +27,7 @@ def training_stack(env, seed: int = 0):
     """
     from barn_nav.maps import TaskSet
     from gcl.curriculum import MethodConfig, build_curriculum
-    from gcl.trainer import CurriculumEnv
+    from gcl.env_stack import CurriculumEnv
 
     curriculum = build_curriculum(MethodConfig(), TaskSet.from_grids(env.tasks.cpu().numpy()), env.num_envs, seed=seed)
     return CurriculumEnv(env, curriculum)

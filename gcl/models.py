@@ -373,7 +373,7 @@ def make_agent_modules(cfg, env_specs, initialisers: Sequence | None = None) -> 
             scale the velocity input.
         initialisers: one context manager factory per seed (``S = len(initialisers)``), under which
             that seed's initial weights are drawn (e.g. the seed's global RNG state, see
-            :class:`gcl.trainer.SeedRNG`); ``None``: one seed, from the current global RNG.
+            :class:`gcl.seeding.SeedRNG`); ``None``: one seed, from the current global RNG.
 
     Returns:
         ``actor`` writing ``loc``, ``scale``, ``action`` and ``action_log_prob``; ``critic``

@@ -9,12 +9,12 @@
 
 and, shared by the seeds: one :class:`~barn_nav.env.BarnNavEnv` of ``S * A * M`` envs (``M``
 task slots per seed, ``A = 2`` with an antagonist), driven with the curricula as a
-:class:`CurriculumEnv` (the env stack that ``gcl bench env`` times too), and one
+:class:`~gcl.env_stack.CurriculumEnv` (the env stack that ``gcl bench env`` times too), and one
 :class:`~gcl.ppo.PPOAgent` per agent whose networks hold every seed's weights
 (:mod:`gcl.models`). What is shared is the work; what a seed learns is its own (see
 "Seeds" below).
 
-Env layout, agent-major (:class:`SeedLayout`): env ``a * S * M + s * M + i`` is agent ``a``
+Env layout, agent-major (:class:`~gcl.env_stack.SeedLayout`): env ``a * S * M + s * M + i`` is agent ``a``
 (0 student, 1 antagonist) of seed ``s`` on that seed's slot ``i``. The student rows
 ``[0, S * M)`` and the antagonist rows ``[S * M, 2 * S * M)`` are seed-major, as the networks
 read them. With one seed this is the single-run layout: ``[0, M)`` student, ``[M, 2M)`` antagonist.
@@ -34,7 +34,7 @@ finish the current iteration, save the checkpoints and stop (exit status ``128 +
 Seeds. Seed ``s`` has its own networks (initialised under its own RNG), Adam state, gradient
 clip and NaN guard (:class:`~gcl.ppo.PPOAgent`), minibatch shuffling generator, action-noise
 generators (:class:`~gcl.models.SeededSampler`), curriculum (its own generators, teacher and
-task slots) and host RNG streams (:class:`SeedRNG`, swapped in for the seed's host-side work:
+task slots) and host RNG streams (:class:`~gcl.seeding.SeedRNG`, swapped in for the seed's host-side work:
 building its curriculum and networks, its curriculum's updates). So a seed trains as it would
 alone: on the CPU a 2-seed run gives each seed the metrics and weights of that seed's run
 alone, up to float rounding (``tests/test_seeds.py``).
@@ -46,32 +46,28 @@ not depend on the card or on its own speed.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import math
-import random
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 from omegaconf import DictConfig
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import CudaGraphModule, TensorDictModuleBase
-from torchrl import compile_with_warmup
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from gcl.config import CompileConfig, Config, load, to_dict, to_yaml, validate
-from gcl.errors import UserError
+from gcl.config import Config, load, to_dict, to_yaml, validate
 from gcl.env_factory import load_taskset, make_base_env, task_splits
+from gcl.env_stack import CurriculumEnv, SplitPolicy, collection_policy, episode_stats
+from gcl.errors import UserError
 from gcl.evaluate import EvalResult, evaluate_seeds
 from gcl.logging import RunLogger
-from gcl.models import SeededSampler, make_agent_modules
+from gcl.models import make_agent_modules
 from gcl.ppo import PPOAgent, TrainingDiverged, join_seeds
+from gcl.seeding import SeedRNG, sampler_generators
 from gcl.resources import checkout_root
 from gcl.runs import (RunDir, create_run_dir, load_checkpoint, open_run_dir, save_checkpoint, write_meta,
                       write_text_atomic)
@@ -85,56 +81,7 @@ SNAPSHOT_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 BATCH_FILE = "seeds.json"
 
 
-# ------------------------------------------------------------------ RNG streams
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
-
-
-def rng_state(cuda: bool = True) -> dict[str, Any]:
-    """Global RNG states (python, numpy, torch CPU and, if ``cuda``, CUDA)."""
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-    if cuda and torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def set_rng_state(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
-class SeedRNG:
-    """One seed's host RNG streams (python, numpy, torch CPU and CUDA), in use only inside :meth:`active`.
-
-    A run of ``S`` seeds in one process has one global RNG; each seed's work that draws from it
-    (its curriculum's teacher and decoder draws, its networks' initialisation) runs inside its
-    ``active()`` block, which swaps the seed's streams in and back out, so every seed draws the
-    numbers it would draw alone (seeded by :func:`seed_everything`). The collection's action noise
-    does not use it (:class:`~gcl.models.SeededSampler`).
-    """
-
-    def __init__(self, seed: int):
-        outer = rng_state()
-        seed_everything(seed)
-        self.state = rng_state()
-        set_rng_state(outer)
-
-    @contextlib.contextmanager
-    def active(self):
-        outer = rng_state()
-        set_rng_state(self.state)
-        try:
-            yield
-        finally:
-            self.state = rng_state()
-            set_rng_state(outer)
-
-
+# ------------------------------------------------------------------ run dirs
 def device_name(env_cfg) -> str:
     """The card (or ``cpu``) a run's env and networks use, for ``meta.json``."""
     from barn_nav.env import default_device
@@ -143,282 +90,6 @@ def device_name(env_cfg) -> str:
     return torch.cuda.get_device_name(device) if device.type == "cuda" else device.type
 
 
-def sampler_generators(seeds: Sequence[int], agent: int, device) -> list[torch.Generator]:
-    """The action-noise generators of one agent (0 student, 1 antagonist), one per seed, on ``device``."""
-    return [torch.Generator(device=device).manual_seed(int(np.random.SeedSequence([seed, agent]).generate_state(1)[0]))
-            for seed in seeds]
-
-
-# ----------------------------------------------------------------- env layout
-class SeedLayout:
-    """Where each seed's envs sit in a batch of ``S`` seeds x ``A`` agents x ``M`` slots (agent-major).
-
-    Env ``a * S * M + s * M + i`` is agent ``a`` of seed ``s`` on slot ``i``; within one seed's
-    curriculum the same env is ``a * M + i`` (:class:`~gcl.curriculum.CurriculumTransform`'s layout).
-
-    Attributes:
-        rows: ``[S, A * M]`` int64, seed ``s``'s envs in its own order.
-    """
-
-    def __init__(self, num_seeds: int, agents: int, num_slots: int):
-        self.num_seeds, self.agents, self.num_slots = num_seeds, agents, num_slots
-        self.num_envs = num_seeds * agents * num_slots
-        self.rows = torch.arange(self.num_envs).reshape(agents, num_seeds, num_slots).transpose(0, 1).reshape(num_seeds, -1)
-        self._device_rows: dict[torch.device, torch.Tensor] = {}
-
-    @property
-    def trivial(self) -> bool:
-        """One seed: the batch is that seed's envs in its own order."""
-        return self.num_seeds == 1
-
-    def rows_on(self, device) -> torch.Tensor:
-        device = torch.device(device)
-        if device not in self._device_rows:
-            self._device_rows[device] = self.rows.to(device)
-        return self._device_rows[device]
-
-    def split(self, x: torch.Tensor) -> torch.Tensor:
-        """``[N, *F]`` -> ``[S, A * M, *F]``: each seed's envs in its own order."""
-        return x[self.rows_on(x.device)]
-
-    def join(self, parts: torch.Tensor) -> torch.Tensor:
-        """``[S, A * M, *F]`` -> ``[N, *F]`` (the inverse of :meth:`split`)."""
-        out = parts.new_empty((self.num_envs, *parts.shape[2:]))
-        out[self.rows_on(parts.device).reshape(-1)] = parts.reshape(self.num_envs, *parts.shape[2:])
-        return out
-
-    def take(self, tree: Any, seed_index: int) -> Any:
-        """Seed ``seed_index``'s rows of every ``[N, ...]`` tensor in a nested dict (others kept)."""
-        rows = self.rows[seed_index]
-        if isinstance(tree, dict):
-            return {k: self.take(v, seed_index) for k, v in tree.items()}
-        if isinstance(tree, torch.Tensor) and tree.ndim and tree.shape[0] == self.num_envs:
-            return tree[rows.to(tree.device)].clone()
-        return tree
-
-    def put(self, trees: Sequence[Any]) -> Any:
-        """One nested dict of ``[N, ...]`` tensors from every seed's :meth:`take` (the first seed's other entries)."""
-        first = trees[0]
-        if isinstance(first, dict):
-            return {k: self.put([t[k] for t in trees]) for k in first}
-        per_seed = self.agents * self.num_slots
-        if isinstance(first, torch.Tensor) and first.ndim and first.shape[0] == per_seed:
-            return self.join(torch.stack(list(trees)))
-        return first
-
-
-# ------------------------------------------------------------------ env stack
-class SplitPolicy(TensorDictModuleBase):
-    """Student policy on envs ``[0, K)``, antagonist policy on ``[K, 2K)`` of a ``[2K]`` batch."""
-
-    def __init__(self, student, antagonist, num_student_envs: int):
-        super().__init__()
-        self.student, self.antagonist, self.num_student_envs = student, antagonist, num_student_envs
-        self.in_keys = list(student.in_keys)
-        self.out_keys = list(student.out_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        k = self.num_student_envs
-        first = self.student(tensordict[:k].clone(False))
-        second = self.antagonist(tensordict[k:].clone(False))
-        out = torch.cat([first, second], 0)
-        tensordict.update(out.select(*self.out_keys, strict=False))
-        return tensordict
-
-
-def collection_policy(actor, generators: Sequence[torch.Generator], compiling: CompileConfig, device: torch.device):
-    """An actor as collection calls it: its network compiled (``compile.policy``, TorchRL's ``compile_with_warmup``)
-    and/or replayed as CUDA graphs (``compile.cudagraphs``, tensordict's ``CudaGraphModule``), as TorchRL's collectors
-    do, then sampled with each seed's own generator (:class:`~gcl.models.SeededSampler`)."""
-    net = actor.module[0]  # the TensorDictModule writing loc and scale
-    if compiling.policy:
-        net = compile_with_warmup(net, warmup=1, **compiling.torch_compile_kwargs())
-    if compiling.cudagraphs:
-        net = CudaGraphModule(net, device=device)
-    return SeededSampler(actor, generators, params=net)
-
-
-#: the keys of :func:`episode_stats` after ``episodes``, and the ``"next"`` entries they average
-EPISODE_STATS = {"return": "episode_reward", "success": "success", "collision": "collision", "progress": "progress",
-                 "steps": "step_count"}
-
-
-def episode_stats(batch: TensorDictBase, num_seeds: int = 1) -> list[dict[str, float]]:
-    """Per seed, means over the episodes that finished inside a seed-major batch ``[S * N, T]`` (NaN if none);
-    one host read."""
-    nxt = batch["next"]
-    done = nxt["done"].reshape(num_seeds, -1)
-    sums = [torch.where(done, nxt[key].reshape(num_seeds, -1).double(), 0.0).sum(1) for key in EPISODE_STATS.values()]
-    table = torch.stack([done.sum(1).double(), *sums], 1).tolist()
-    return [{"episodes": count, **{k: (v / count if count else math.nan) for k, v in zip(EPISODE_STATS, rest)}}
-            for count, *rest in table]
-
-
-class CurriculumEnv:
-    """The env stack that training and ``gcl bench env`` step: a ``BarnNavEnv`` whose tasks curricula give.
-
-    One curriculum per seed (:class:`SeedLayout`: seed ``s``'s envs are ``layout.rows[s]``). Per step,
-    :meth:`step_and_maybe_reset`: one ``BarnNavEnv.step_and_maybe_reset`` (one backend call: the
-    step and the restarts of the envs it ended, each on the pool row of its input's
-    ``task_index``), then each curriculum transform's bookkeeping on its seed's envs
-    (:meth:`CurriculumTransform.record`) and the rows they restart on at the next step
-    (:meth:`CurriculumTransform.restart_index`), written as the returned tensordict's
-    ``task_index``. All of it tensor ops on the env's device: nothing is read on the host but the
-    env's action check.
-
-    At an iteration boundary, :meth:`end_iteration`: each curriculum's update
-    (:meth:`Curriculum.update`, inside its seed's :class:`SeedRNG`), then one TorchRL reset
-    (``env.reset`` with ``_reset`` and the curricula's ``task`` / ``task_index``) of the envs whose
-    slot got a new task. The curricula's real tasks must be the env's task pool, row for row (the
-    trainer builds both from the training split).
-
-    Args:
-        env: the ``BarnNavEnv`` (``num_envs`` = the curricula's envs together).
-        curricula: a :class:`~gcl.curriculum.Curriculum`, or one per seed (all with the same slots and agents).
-        rngs: the seeds' :class:`SeedRNG` (``None``: the global RNG, for a single curriculum).
-
-    Attributes:
-        td: the carried tensordict (the next step's input), after :meth:`reset`.
-        layout: the :class:`SeedLayout`.
-    """
-
-    def __init__(self, env, curricula, rngs: Sequence[SeedRNG] | None = None):
-        self.curricula = list(curricula) if isinstance(curricula, (list, tuple)) else [curricula]
-        first = self.curricula[0]
-        agents = 2 if first.uses_antagonist else 1
-        self.layout = SeedLayout(len(self.curricula), agents, first.num_envs // agents)
-        if env.num_envs != self.layout.num_envs:
-            raise ValueError(f"the env has {env.num_envs} envs, the curriculum {self.layout.num_envs}")
-        if any(c.num_envs != first.num_envs for c in self.curricula):
-            raise ValueError("the curricula of one env stack must have the same number of envs")
-        self.env = env
-        self.transforms = [c.transform for c in self.curricula]
-        for transform in self.transforms:
-            transform.set_device(env.device)
-        self.rngs = list(rngs) if rngs is not None else None
-        self.td: TensorDictBase | None = None
-
-    @property
-    def num_envs(self) -> int:
-        return self.env.num_envs
-
-    # back compatibility of the one-seed stack
-    @property
-    def curriculum(self):
-        return self.curricula[0]
-
-    @property
-    def transform(self):
-        return self.transforms[0]
-
-    def _seed_context(self, index: int):
-        return self.rngs[index].active() if self.rngs is not None else contextlib.nullcontext()
-
-    def _restart_index(self) -> torch.Tensor:
-        if self.layout.trivial:
-            return self.transforms[0].restart_index()
-        return self.layout.join(torch.stack([t.restart_index() for t in self.transforms]))
-
-    def reset(self, envs: torch.Tensor | None = None) -> TensorDictBase:
-        """Start the episodes of every env (or those where ``envs [N]`` bool) on the curricula's tasks.
-
-        Sets and returns :attr:`td`. A TorchRL reset (a few host reads), once per iteration at most.
-        """
-        n, dev = self.env.num_envs, self.env.device
-        mask = torch.ones(n, dtype=torch.bool, device=dev) if envs is None else envs.to(dev)
-        masks = mask[None] if self.layout.trivial else self.layout.split(mask)
-        parts = []
-        for s, transform in enumerate(self.transforms):
-            with self._seed_context(s):
-                parts.append(transform.reset_entries(TensorDict({"_reset": masks[s].unsqueeze(-1)},
-                                                                batch_size=masks[s].shape, device=dev)))
-        entries = parts[0] if self.layout.trivial else TensorDict(
-            {key: self.layout.join(torch.stack([p[key] for p in parts])) for key in parts[0].keys()},
-            batch_size=[n], device=dev)
-        if self.td is None or envs is None:
-            td = self.env.reset(entries)
-        else:
-            td = self.env.reset(self.td.update(entries))
-        td = td.exclude("task", "_reset")
-        self.td = td.set("task_index", self._restart_index())
-        return self.td
-
-    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
-        """TorchRL's ``step_and_maybe_reset`` of the stack: ``(tensordict with "next", next step's input)``."""
-        tensordict, carried = self.env.step_and_maybe_reset(tensordict)
-        nxt = tensordict.get("next")
-        if self.layout.trivial:
-            self.transforms[0].record(tensordict, nxt)
-        else:
-            t0 = self.transforms[0]
-            split = self.layout.split
-            reward, done = split(nxt.get(t0.reward_key)), split(nxt.get(t0.done_key))
-            index = tensordict.get(t0.index_key, None) if t0.index_key is not None else None
-            index = None if index is None else split(index)
-            returns = []
-            for s, transform in enumerate(self.transforms):
-                k = reward.shape[1]
-                step = TensorDict({} if index is None else {transform.index_key: index[s]}, batch_size=[k])
-                out = transform.record(step, TensorDict({transform.reward_key: reward[s], transform.done_key: done[s]},
-                                                        batch_size=[k]))
-                returns.append(out.get(transform.return_key))
-            nxt.set(t0.return_key, self.layout.join(torch.stack(returns)))
-        return tensordict, carried.set("task_index", self._restart_index())
-
-    @torch.no_grad()
-    def collect(self, policy, steps: int) -> TensorDictBase:
-        """``steps`` steps of ``policy`` (sampled actions) from :attr:`td`: the batch ``[N, steps]``."""
-        td, out = self.td, []
-        with set_exploration_type(ExplorationType.RANDOM):
-            for _ in range(steps):
-                acted = policy(td)
-                if acted is not td:
-                    td.update(acted)
-                step, td = self.step_and_maybe_reset(td)
-                out.append(step)
-        self.td = td
-        return torch.stack(out, dim=1)
-
-    def end_iteration(self) -> list[dict[str, float]]:
-        """Each curriculum's update at an iteration boundary (its scalars, per seed), and the restart of the
-        envs given new tasks."""
-        logs, masks = [], []
-        for s, curriculum in enumerate(self.curricula):
-            with self._seed_context(s):
-                scalars, restart = curriculum.update()
-            logs.append(scalars)
-            masks.append(restart)
-        if any(m is not None for m in masks):
-            per_seed = self.layout.agents * self.layout.num_slots
-            masks = [torch.zeros(per_seed, dtype=torch.bool, device=self.env.device) if m is None else m.to(self.env.device)
-                     for m in masks]
-            self.reset(masks[0] if self.layout.trivial else self.layout.join(torch.stack(masks)))
-        return logs
-
-    def state_dict(self, seed_index: int = 0) -> dict[str, Any]:
-        """Seed ``seed_index``'s simulator rows, carried tensordict rows and curriculum (CPU copies),
-        in the layout of a one-seed stack."""
-        sim, td = self.env.get_sim_state(), self.td.cpu().to_dict()
-        if not self.layout.trivial:
-            sim, td = self.layout.take(sim, seed_index), self.layout.take(td, seed_index)
-        return {"sim": sim, "td": td, "curriculum": self.curricula[seed_index].state_dict()}
-
-    def load_state_dict(self, states: dict[str, Any] | Sequence[dict[str, Any]]) -> None:
-        """Restore :meth:`state_dict` of every seed (a list, in seed order; one dict for one seed)."""
-        states = [states] if isinstance(states, dict) else list(states)
-        if len(states) != len(self.curricula):
-            raise ValueError(f"{len(states)} seed states for an env stack of {len(self.curricula)} seeds")
-        for curriculum, state in zip(self.curricula, states):
-            curriculum.load_state_dict(state["curriculum"])
-        if self.layout.trivial:
-            sim, td = states[0]["sim"], states[0]["td"]
-        else:
-            sim, td = self.layout.put([s["sim"] for s in states]), self.layout.put([s["td"] for s in states])
-        self.env.set_sim_state(sim)
-        self.td = TensorDict(td, batch_size=self.env.batch_size).to(self.env.device)
-
-
-# ------------------------------------------------------------------ run dirs
 def _seed_dirs(cfg: Config) -> tuple[RunDir | None, list[RunDir]]:
     """A new run's directories: ``(batch directory or None, one run directory per seed)``."""
     if cfg.seeds is None:

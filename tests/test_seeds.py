@@ -117,7 +117,7 @@ def test_bad_seeds_are_clear_errors(seeds, message, taskset_path, tmp_path):
 def test_episode_stats_are_per_seed():
     from tensordict import TensorDict
 
-    from gcl.trainer import episode_stats
+    from gcl.env_stack import episode_stats
 
     done = torch.tensor([[True, False], [False, False], [True, True], [False, True]]).unsqueeze(-1)
     nxt = TensorDict({"done": done, **{k: torch.arange(8.0).reshape(4, 2, 1) for k in

@@ -12,7 +12,8 @@ from barn_nav.env import BarnNavEnv
 from barn_nav.sim.config import SimConfig
 from barn_nav.sim.mujoco_backend import MujocoBackend
 from gcl.config import compose
-from gcl.trainer import CurriculumEnv, Trainer
+from gcl.env_stack import CurriculumEnv
+from gcl.trainer import Trainer
 
 TINY = [
     "preset=smoke", "env.num_envs=2", "env.sim.time_limit_s=3", "env.train_time_limit_s=0.9", "trainer.frames_per_env=12",
