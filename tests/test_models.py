@@ -1,0 +1,76 @@
+"""The seed-stacked layers are the layers they stack, the squashed Gaussian is TorchRL's TanhNormal, and a
+seed's sampled actions do not depend on the seeds beside it."""
+
+from __future__ import annotations
+
+import contextlib
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.modules import TanhNormal
+
+from gcl.models import ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SquashedNormal, make_agent_modules
+
+from test_ppo import N, Specs, observations
+
+LOW, HIGH = torch.tensor([-1.0, -3.14]), torch.tensor([2.0, 3.14])
+
+
+def test_seed_layers_compute_each_seed_s_own_layer():
+    torch.manual_seed(0)
+    convs = [nn.Conv1d(4, 6, 5, stride=2, padding=2) for _ in range(3)]
+    linears = [nn.Linear(7, 5) for _ in range(3)]
+    x = torch.randn(3, 10, 4, 45)  # [S, n, C_in, L]
+    out = SeedConv1d(convs)(x.transpose(-1, -2))  # channel-last in and out
+    for s, conv in enumerate(convs):
+        torch.testing.assert_close(out[s].transpose(-1, -2), conv(x[s]), rtol=1e-5, atol=1e-5)
+    y = torch.randn(3, 10, 7)
+    for layers in (linears, [nn.Linear(7, 1) for _ in range(3)]):  # one output: the row-wise product
+        out = SeedLinear(layers)(y)
+        for s, layer in enumerate(layers):
+            torch.testing.assert_close(out[s], layer(y[s]), rtol=1e-5, atol=1e-6)
+
+
+def test_squashed_normal_is_torchrl_s_tanh_normal():
+    torch.manual_seed(0)
+    loc, scale = torch.randn(256, 2), torch.rand(256, 2) + 0.1
+    ours, theirs = SquashedNormal(loc, scale, LOW, HIGH), TanhNormal(loc, scale, low=LOW, high=HIGH)
+    action = theirs.sample()
+    inside = ((action - LOW) / (HIGH - LOW) - 0.5).abs().amax(-1) < 0.4999  # away from the float-saturated edge
+    torch.testing.assert_close(ours.log_prob(action)[inside], theirs.log_prob(action)[inside], rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(ours.deterministic_sample, theirs.deterministic_sample)
+    draws = theirs.sample((4000,))
+    monte_carlo = -theirs.log_prob(draws).mean(0)
+    assert (ours.entropy() - monte_carlo).abs().mean() < 0.02  # the quadrature is the expectation MC estimates
+    sample = ours.rsample()
+    assert ((sample >= LOW) & (sample <= HIGH)).all()
+
+
+def test_a_seed_s_actions_do_not_depend_on_the_seeds_beside_it():
+    small = ModelConfig(conv_channels=(4,), hidden=(16,))
+
+    def init(seed):
+        @contextlib.contextmanager
+        def seeded():
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                yield
+        return seeded
+
+    td = observations(torch.Generator().manual_seed(1))
+    alone, _ = make_agent_modules(small, Specs, [init(7)])
+    both, _ = make_agent_modules(small, Specs, [init(3), init(7)])
+    act_alone = SeededSampler(alone, [torch.Generator().manual_seed(11)])(td.clone())
+    act_both = SeededSampler(both, [torch.Generator().manual_seed(5), torch.Generator().manual_seed(11)])(
+        TensorDict({k: torch.cat([td[k], td[k]]) for k in td.keys()}, [2 * N]))
+    for key in ("loc", "action", "action_log_prob"):
+        assert torch.equal(act_both[key][N:], act_alone[key]), key
+    assert not torch.equal(act_both["action"][:N], act_alone["action"])
+
+
+def test_a_batch_that_is_not_seed_major_is_an_error():
+    actor, _ = make_agent_modules(ModelConfig(conv_channels=(4,), hidden=(16,)), Specs, [torch.random.fork_rng] * 2)
+    with pytest.raises(ValueError, match="not seed-major over 2 seeds"):
+        actor(observations(torch.Generator().manual_seed(0))[:3])
