@@ -178,15 +178,6 @@ class CurriculumEnv:
     def num_envs(self) -> int:
         return self.env.num_envs
 
-    # back compatibility of the one-seed stack
-    @property
-    def curriculum(self):
-        return self.curricula[0]
-
-    @property
-    def transform(self):
-        return self.transforms[0]
-
     def _seed_context(self, index: int):
         return self.rngs[index].active() if self.rngs is not None else contextlib.nullcontext()
 

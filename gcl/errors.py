@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 
@@ -28,3 +29,12 @@ def guarded(fn, *args) -> int:
 def run_guarded(fn, argv) -> int:
     """Call ``fn(argv)`` (a command's ``main``) under :func:`guarded`."""
     return guarded(fn, argv)
+
+
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """The ``gcl`` commands' argument parser: a usage error raises :class:`UserError` (one line
+    ``gcl: error: <command>: <message>``, exit status 2 through :func:`run_guarded`) instead of
+    argparse's usage dump."""
+
+    def error(self, message):
+        raise UserError(f"{self.prog.removeprefix('gcl ')}: {message}")

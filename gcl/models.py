@@ -425,11 +425,3 @@ def make_agent_modules(cfg, env_specs, initialisers: Sequence | None = None) -> 
     )
     critic = ValueOperator(net(_CriticNet, critic_layers), in_keys=list(OBS_KEYS))
     return actor.to(device), critic.to(device)
-
-
-def num_seeds_of(module: nn.Module) -> int:
-    """``S`` of a module built by :func:`make_agent_modules` (1 for any other module)."""
-    for sub in module.modules():
-        if isinstance(sub, _SeedNet):
-            return sub.num_seeds
-    return 1

@@ -6,7 +6,7 @@ An experiment directory (``gcl experiment paper`` writes one) holds one run dire
     EXP/experiment.json          methods, seeds, preset, overrides, git, protocol and the commands
                                  that ran it ({"argv", "started", "wall_s", "device", ...} each)
     EXP/<method>/s<seed>/        a gcl train run: config.yaml, meta.json, metrics.csv,
-                                 eval/test.json, media/tasks_XXX.npz (the task snapshots)
+                                 eval/test.json, media/tasks_<pct>.npz (the task snapshots)
 
 :func:`load_experiment` reads it (:class:`Experiment`); :func:`write_report` writes
 ``<out>/<name>.md``, ``<out>/<name>.json`` (the numbers of every table) and the figures
@@ -121,7 +121,7 @@ LEARNING_SPEED_FRACTION = 0.8
 SMOOTH_FRACTION = 0.02
 #: the column of cumulative student env-steps (x of the curves); without it: frames / agents per slot
 STUDENT_STEPS = "perf/student_env_steps"
-#: the percentages of training of the task snapshots (media/tasks_XXX.npz)
+#: the percentages of training of the task snapshots (media/tasks_<pct>.npz)
 SNAPSHOT_PERCENTS = tuple(int(round(100 * f)) for f in SNAPSHOT_FRACTIONS)
 #: most tasks per snapshot drawn in the environment figure
 SNAPSHOT_TASKS_SHOWN = 4
@@ -652,6 +652,12 @@ def _new_figure(width: float, height: float):
     return Figure(figsize=(width, height), dpi=110, layout="constrained")
 
 
+def _panel_row(count: int, height: float):
+    """A figure of ``count`` panels side by side sharing their y axis: ``(figure, axes [count])``."""
+    fig = _new_figure(5.2 * count, height)
+    return fig, fig.subplots(1, count, squeeze=False, sharey=True)[0]
+
+
 #: font size (pt) of the note under each figure
 NOTE_FONTSIZE = 6
 
@@ -689,8 +695,7 @@ def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str,
     panels = [(t, bands) for t, bands in panels if bands]
     if not panels:
         return None
-    fig = _new_figure(5.2 * len(panels), 3.8)
-    axes = fig.subplots(1, len(panels), squeeze=False, sharey=True)[0]
+    fig, axes = _panel_row(len(panels), 3.8)
     for ax, (title, bands) in zip(axes, panels):
         for m, (x, mean, std, n) in bands:
             color = method_color(m)
@@ -706,7 +711,7 @@ def draw_curves(exp: Experiment, key: str, ylabel: str, path: Path, note: str,
 
 
 def _snapshot(run: SeedRun, pct: int) -> np.ndarray | None:
-    """``[k, 30, 30]`` bool: the task grids of media/tasks_XXX.npz (the trainer's snapshot at ``pct`` % of
+    """``[k, 30, 30]`` bool: the task grids of media/tasks_<pct>.npz (the trainer's snapshot at ``pct`` % of
     training), None when the run has no such file."""
     npz = run.run.media / f"tasks_{pct:03d}.npz"
     if not npz.is_file():
@@ -724,7 +729,7 @@ def _snapshot(run: SeedRun, pct: int) -> np.ndarray | None:
 def draw_environments(run: SeedRun, path: Path, note: str, tasks_shown: int = SNAPSHOT_TASKS_SHOWN) -> dict | None:
     """The paper's Fig. 5 (left): the tasks ``run`` trained on at 25/50/75/100 % of training, one row each.
 
-    From ``media/tasks_XXX.npz``, each task is drawn by :func:`barn_nav.maps.render.draw_task` with its
+    From ``media/tasks_<pct>.npz``, each task is drawn by :func:`barn_nav.maps.render.draw_task` with its
     shortest path; the row gives the tasks' mean shortest path length and obstacle density. Returns
     ``{"path", "rows": {pct: {"path_length", "density", "tasks"}}}`` (a row per snapshot the run has), or
     None when it has none.
@@ -768,8 +773,7 @@ def draw_difficulty(exp: Experiment, table: dict[str, dict[str, Stat]], path: Pa
     panels = [(t, ms) for t, ms in panels if ms]
     if not panels:
         return None
-    fig = _new_figure(5.2 * len(panels), 3.6)
-    axes = fig.subplots(1, len(panels), squeeze=False, sharey=True)[0]
+    fig, axes = _panel_row(len(panels), 3.6)
     for ax, (title, ms) in zip(axes, panels):
         for i, m in enumerate(ms):
             ps = list(table[m])
@@ -982,7 +986,7 @@ def _md_environments(data: dict, figures: dict[str, str | None]) -> list[str]:
     env = data["environments"]
     lines = ["## Environments GCL generated (paper Fig. 5)", ""]
     if env is None:
-        return lines + ["(no data for this figure: no GCL run has task snapshots, media/tasks_XXX.npz)", ""]
+        return lines + ["(no data for this figure: no GCL run has task snapshots, media/tasks_<pct>.npz)", ""]
     shares = ", ".join(f"{p}%" for p in env["rows"])
     detail = "; ".join(f"{p}%: mean path {_num(r['path_length'], 2)} m, density {_num(r['density'], 3)}"
                        for p, r in env["rows"].items())

@@ -140,10 +140,8 @@ class Trainer:
             self.batch_dir, self.runs = open_batch(cfg.resume)
             self.cfgs = [load(run.config) for run in self.runs]
             states = [load_checkpoint(run.checkpoint) for run in self.runs]
-            self.batched = self.batch_dir is not None
         else:
             self.batch_dir, self.runs = _seed_dirs(cfg)
-            self.batched = cfg.seeds is not None
             seeds = cfg.seeds if cfg.seeds is not None else (cfg.seed,)
             self.cfgs = [seed_config(cfg, seed, run) for seed, run in zip(seeds, self.runs)]
             for seed_cfg, run in zip(self.cfgs, self.runs):
@@ -218,6 +216,11 @@ class Trainer:
             if to_dict(dataclasses.replace(c, seed=0, run_dir=None)) != first:
                 raise UserError(f"the seeds' configs of {self.batch_dir.root if self.batch_dir else 'this run'} "
                                 f"differ in more than the seed")
+
+    @property
+    def batched(self) -> bool:
+        """A run of ``seeds=[...]`` (a batch directory with one run directory per seed)."""
+        return self.batch_dir is not None
 
     @property
     def num_seeds(self) -> int:

@@ -19,6 +19,8 @@ from omegaconf import OmegaConf
 from gcl.cli import main as gcl_main
 from gcl.experiment import METHODS, aggregate, experiment_runs, make_spec, method_state, run_experiment
 
+from test_cli_train import one_error_line
+
 TINY = [
     "env.num_envs=2", "env.sim.time_limit_s=3", "trainer.iterations=2", "trainer.frames_per_env=12",
     "trainer.eval_interval=0", "trainer.checkpoint_interval=0", "trainer.progress_bar=false",
@@ -31,13 +33,6 @@ def tiny(taskset_path, *extra):
     """:data:`TINY` on the task file, then ``extra`` (which replaces TINY's override of the same key)."""
     keys = {e.split("=", 1)[0] for e in extra}
     return [*(o for o in TINY if o.split("=", 1)[0] not in keys), f"env.taskset={taskset_path}", *extra]
-
-
-def one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1, err
-    assert err[0].startswith("gcl: error: ")
-    return err[0]
 
 
 def record(exp):

@@ -180,7 +180,7 @@ def test_curves_run_on_student_env_steps(experiment, loaded):
 
 
 def test_environment_figure_draws_the_task_grids(loaded, tmp_path):
-    """From media/tasks_XXX.npz (the trainer's task snapshots): one row per share of training."""
+    """From media/tasks_<pct>.npz (the trainer's task snapshots): one row per share of training."""
     from barn_nav.maps.paths import shortest_paths
 
     run = loaded.runs["gcl"][0]
@@ -201,7 +201,7 @@ def test_gcl_runs_without_task_snapshots_leave_the_environment_figure_out(experi
     assert data["figures"]["environments"] is None and data["environments"] is None
     assert not (tmp_path / "out" / "results" / "environments.png").exists()
     section = md.read_text().split("## Environments GCL generated (paper Fig. 5)", 1)[1].split("\n## ", 1)[0]
-    assert section.strip() == "(no data for this figure: no GCL run has task snapshots, media/tasks_XXX.npz)"
+    assert section.strip() == "(no data for this figure: no GCL run has task snapshots, media/tasks_<pct>.npz)"
 
 
 def test_unfinished_and_missing_runs_are_reported(paper_experiment, tmp_path):

@@ -165,10 +165,10 @@ def test_the_stack_checks_its_sizes():
 
     stack = env_stack("mujoco", num_envs=2, seed=0)
     with pytest.raises(ValueError, match="the env has 3 envs, the curriculum 2"):
-        CurriculumEnv(BarnNavEnv(3, backend="mujoco"), stack.curriculum)
+        CurriculumEnv(BarnNavEnv(3, backend="mujoco"), stack.curricula)
     td = stack.reset()
     assert td["task_index"].shape == (2,) and (td["task_index"] >= 0).all()
-    assert torch.equal(stack.env.current_task_index, stack.transform.slot_index)
+    assert torch.equal(stack.env.current_task_index, stack.transforms[0].slot_index)
     state = stack.state_dict()
     td["action"] = torch.zeros(2, 2)
     first = stack.step_and_maybe_reset(td.clone())

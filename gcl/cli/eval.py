@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gcl.errors import UserError
+from gcl.errors import OneLineArgumentParser, UserError
 
 DESCRIPTION = (
     "Evaluate a trained student (its deterministic actions, or actions sampled from its distribution "
@@ -42,13 +42,8 @@ DESCRIPTION = (
 )
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, status 2 (through run_guarded)
-        raise UserError(f"eval: {message}")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="gcl eval", description=DESCRIPTION)
+    p = OneLineArgumentParser(prog="gcl eval", description=DESCRIPTION)
     p.add_argument("targets", nargs="*", metavar="RUN",
                    help="run directories, checkpoint files (.pt), or directories of runs (an experiment)")
     p.add_argument("--tasks", metavar="FILE",

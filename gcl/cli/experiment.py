@@ -19,12 +19,7 @@ import argparse
 import shlex
 import time
 
-from gcl.errors import UserError
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, status 2 (through run_guarded)
-        raise UserError(f"experiment: {message}")
+from gcl.errors import OneLineArgumentParser, UserError
 
 
 def _seed_list(text: str) -> list[int]:
@@ -39,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     from gcl.resources import config_path
 
     presets = ", ".join(sorted(p.stem for p in config_path("preset").glob("*.yaml")))
-    p = _Parser(prog="gcl experiment", description=(
+    p = OneLineArgumentParser(prog="gcl experiment", description=(
         "Train every method of an experiment (paper: " + ", ".join(METHODS) + ") with several seeds, each run "
         "ending with its test-split evaluation, into one directory: DIR/experiment.json and "
         "DIR/<method>/s<seed>/ run directories (a method's seeds train together, as one batch). Every method "

@@ -19,16 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gcl.errors import UserError
+from gcl.errors import OneLineArgumentParser, UserError
 
 STAT_FIELDS = ("obstacle_cells", "path_length")
 #: where ``gcl maps build`` writes without ``--out`` (the working directory, never the shipped asset)
 BUILD_OUT = "barn_default.npz"
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit status 2 through run_guarded
-        raise UserError(f"{self.prog}: {message}")
 
 
 def _load(source: str):
@@ -176,8 +171,8 @@ def _cmd_export(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="gcl maps", description="build, import, export, show and summarise BARN task sets")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = OneLineArgumentParser(prog="gcl maps", description="build, import, export, show and summarise BARN task sets")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineArgumentParser)
 
     p = sub.add_parser("build", help="generate the default 300-task set (byte-stable per seed)")
     p.add_argument("--out", default=BUILD_OUT,

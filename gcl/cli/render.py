@@ -21,21 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from gcl.errors import UserError
+from gcl.errors import OneLineArgumentParser, UserError
 
 POLICIES = ("forward", "random", "student")
 #: most steps of a ``forward``/``random`` rollout without ``--steps``
 SIMPLE_POLICY_STEPS = 200
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, status 2 (through run_guarded)
-        raise UserError(f"{self.prog}: {message}")
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="gcl render", description="draw a scene or animate a rollout")
-    sub = parser.add_subparsers(dest="what", required=True, parser_class=_Parser)
+    parser = OneLineArgumentParser(prog="gcl render", description="draw a scene or animate a rollout")
+    sub = parser.add_subparsers(dest="what", required=True, parser_class=OneLineArgumentParser)
     scene = sub.add_parser("scene", help="top-down picture of one task (PNG/SVG/PDF)")
     scene.add_argument("file", help="task file (.npz) or 'default'")
     rollout = sub.add_parser("rollout", help="animation of a rollout over one task (GIF, or MP4 with imageio-ffmpeg)")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from gcl.errors import UserError
+from gcl.errors import OneLineArgumentParser
 
 DESCRIPTION = (
     "Write the report of an experiment directory (gcl experiment paper's <method>/s<seed>/ runs and "
@@ -22,17 +22,12 @@ DESCRIPTION = (
     "commit, commands and wall times. Writes DIR/NAME.md, its figures DIR/NAME/*.png (relative links, so DIR "
     "can be copied as it is: --out docs gives docs/results.md and docs/results/*.png) and the numbers "
     "DIR/NAME.json. Methods and seeds not run or unfinished are listed as missing (the tables count finished "
-    "runs only); a GCL run without task snapshots (media/tasks_XXX.npz) leaves the environment figure out."
+    "runs only); a GCL run without task snapshots (media/tasks_<pct>.npz) leaves the environment figure out."
 )
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, status 2 (through run_guarded)
-        raise UserError(f"report: {message}")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="gcl report", description=DESCRIPTION)
+    p = OneLineArgumentParser(prog="gcl report", description=DESCRIPTION)
     p.add_argument("experiment", metavar="EXPERIMENT_DIR", help="the experiment directory")
     p.add_argument("--out", metavar="DIR", default=None, help="where the report goes (default EXPERIMENT_DIR/report)")
     p.add_argument("--name", default="results",
