@@ -99,18 +99,23 @@ def open_run_dir(path: str | os.PathLike) -> RunDir:
 
 
 def git_info(repo: str | os.PathLike) -> dict[str, Any]:
-    """``{"commit": sha or None, "dirty": bool or None}`` of the git checkout at ``repo``."""
+    """``{"commit": sha or None, "dirty": bool or None}`` of the git checkout at ``repo``.
+
+    A copy of the tree without its ``.git`` (a remote machine's) has no commit of its own; there
+    ``GCL_GIT_COMMIT`` names the commit the copy was made from, recorded with ``dirty`` unknown.
+    """
     def git(*args):
         return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
 
+    fallback = {"commit": os.environ.get("GCL_GIT_COMMIT") or None, "dirty": None}
     try:
         head = git("rev-parse", "HEAD")
         if head.returncode != 0:
-            return {"commit": None, "dirty": None}
+            return fallback
         status = git("status", "--porcelain", "--untracked-files=no")
         return {"commit": head.stdout.strip(), "dirty": bool(status.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
+        return fallback
 
 
 @contextlib.contextmanager

@@ -250,3 +250,12 @@ def test_experiment_runs_share_a_wandb_group_with_method_job_type_seed_tags_and_
         assert (run.run_group, run.job_type, list(run.tags)) == ("exp_w", "manual_cl", ["manual_cl", f"seed={seed}"])
         test = json.loads((run_dir / "eval" / "test.json").read_text())["summary"]
         assert {k[len("test/"):]: v for k, v in summary.items() if k.startswith("test/")} == test
+
+
+def test_git_info_outside_a_checkout_takes_the_commit_the_copy_was_made_from(tmp_path, monkeypatch):
+    from gcl.runs import git_info
+
+    monkeypatch.delenv("GCL_GIT_COMMIT", raising=False)
+    assert git_info(tmp_path) == {"commit": None, "dirty": None}
+    monkeypatch.setenv("GCL_GIT_COMMIT", "0123abcd")
+    assert git_info(tmp_path) == {"commit": "0123abcd", "dirty": None}
