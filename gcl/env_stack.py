@@ -65,11 +65,10 @@ class SeedLayout:
 
     def take(self, tree: Any, seed_index: int) -> Any:
         """Seed ``seed_index``'s rows of every ``[N, ...]`` tensor in a nested dict (others kept)."""
-        rows = self.rows[seed_index]
         if isinstance(tree, dict):
             return {k: self.take(v, seed_index) for k, v in tree.items()}
         if isinstance(tree, torch.Tensor) and tree.ndim and tree.shape[0] == self.num_envs:
-            return tree[rows.to(tree.device)].clone()
+            return tree[self.rows_on(tree.device)[seed_index]].clone()
         return tree
 
     def put(self, trees: Sequence[Any]) -> Any:
@@ -222,9 +221,8 @@ class CurriculumEnv:
             reward, done = split(nxt.get(t0.reward_key)), split(nxt.get(t0.done_key))
             index = tensordict.get(t0.index_key, None) if t0.index_key is not None else None
             index = None if index is None else split(index)
-            returns = []
+            returns, k = [], reward.shape[1]
             for s, transform in enumerate(self.transforms):
-                k = reward.shape[1]
                 step = TensorDict({} if index is None else {transform.index_key: index[s]}, batch_size=[k])
                 out = transform.record(step, TensorDict({transform.reward_key: reward[s], transform.done_key: done[s]},
                                                         batch_size=[k]))

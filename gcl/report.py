@@ -119,7 +119,7 @@ CEILING_SUCCESS = 90.0
 LEARNING_SPEED_FRACTION = 0.8
 #: the curriculum curves are a trailing mean over this fraction of each run's iterations
 SMOOTH_FRACTION = 0.02
-#: the column of cumulative student env-steps (x of the curves); without it: frames / agents per slot
+#: the column of cumulative student env-steps (x of the curves; the trainer logs it every iteration)
 STUDENT_STEPS = "perf/student_env_steps"
 #: the percentages of training of the task snapshots (media/tasks_<pct>.npz)
 SNAPSHOT_PERCENTS = tuple(int(round(100 * f)) for f in SNAPSHOT_FRACTIONS)
