@@ -32,7 +32,7 @@ import math
 from typing import Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import CudaGraphModule
 from torchrl import compile_with_warmup
 from torchrl.objectives import ClipPPOLoss
@@ -228,7 +228,7 @@ class PPOAgent:
             flat = batch.select(*self.minibatch_keys, strict=False).reshape(-1)
             shuffled = flat[order].reshape(num_mb, s, mb)
             for i in range(num_mb):
-                rows.append(self._minibatch_step(shuffled[i]).clone())
+                rows.append(self._minibatch_step(shuffled[i]).get("scalars").clone())
             # one host sync per epoch: a non-finite step restores the weights and optimiser
             # state of before this update and raises, so no step of it is kept
             steps = torch.stack(rows)  # [steps, S, k]
@@ -265,8 +265,9 @@ class PPOAgent:
             nxt.get("done"), nxt.get("terminated"), time_dim=batch.ndim - 1)
         return batch.set("state_value", value).set("advantage", advantage).set("value_target", target)
 
-    def _step(self, minibatch: TensorDictBase) -> torch.Tensor:
-        """One Adam step on a minibatch ``[S, B]``; returns ``[S, k]``: the :attr:`scalar_names` per seed."""
+    def _step(self, minibatch: TensorDictBase) -> TensorDict:
+        """One Adam step on a minibatch ``[S, B]``; returns ``"scalars" [S, k]``: the :attr:`scalar_names`
+        per seed (in a tensordict, the output ``CudaGraphModule`` captures)."""
         s = self.num_seeds
         self.optimizer.zero_grad(set_to_none=True)
         out = self.loss(minibatch)
@@ -284,7 +285,7 @@ class PPOAgent:
         if self.entropy_bonus:
             extra["entropy"] = entropy.detach().float()
         columns = [t.detach().float() for t in terms] + [extra[k] for k in EXTRA_KEYS if k in extra] + [grad_norm]
-        return torch.stack(columns, 1)
+        return TensorDict({"scalars": torch.stack(columns, 1)})
 
     def _state_tensors(self) -> list[torch.Tensor]:
         """The tensors an update changes: parameters and Adam's state (in a fixed order)."""

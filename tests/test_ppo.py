@@ -176,3 +176,16 @@ def test_minibatches_carry_only_what_the_loss_reads():
         got = agent.loss(flat.select(*agent.minibatch_keys))
     for key in ("loss_objective", "loss_critic"):
         torch.testing.assert_close(got[key], expected[key])
+
+
+def test_the_minibatch_step_returns_a_tensordict_as_cuda_graph_capture_requires():
+    # tensordict's CudaGraphModule (compile.cudagraphs on a GPU) captures only functions that return a
+    # tensor collection; the step's per-seed scalars travel as its "scalars" entry [S, k]
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=1), seeds=(3,))
+    batch = agent.estimate_advantage(one_step_batch(actor, torch.Generator().manual_seed(0)))
+    out = agent._step(batch.select(*agent.minibatch_keys).reshape(1, -1)[:, :16])
+    assert isinstance(out, TensorDict)
+    assert out["scalars"].shape == (1, len(agent.scalar_names))
+    assert torch.isfinite(out["scalars"]).all()
