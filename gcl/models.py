@@ -121,10 +121,12 @@ class SeedLinear(nn.Module):
 
 
 class SeedConv1d(nn.Module):
-    """``S`` 1D convolutions over channel-last sequences: ``[S, n, L, C_in] -> [S, n, L_out, C_out]``.
+    """``S`` 1D convolutions as one grouped convolution: ``[n, S * C_in, L] -> [n, S * C_out, L_out]``.
 
-    The sequence is padded, cut into windows (``Tensor.unfold``, a view) and multiplied by the
-    flattened kernels in one batched matrix product per layer.
+    Seed ``s`` owns channels ``s * C : (s + 1) * C`` of the input and the output (``groups=S``),
+    so one cuDNN / oneDNN call convolves every seed and no seed's output depends on another's.
+    Parameters keep the seed as their leading dimension (``weight [S, C_out, C_in, k]``, ``bias
+    [S, C_out]``), as every seed-stacked layer does (per-seed checkpoints slice it).
 
     Args:
         layers: the ``S`` ``nn.Conv1d`` layers (same shape, ``groups=1``, ``dilation=1``) whose
@@ -134,19 +136,13 @@ class SeedConv1d(nn.Module):
     def __init__(self, layers: Sequence[nn.Conv1d]):
         super().__init__()
         first = layers[0]
-        self.kernel, self.stride, self.padding = first.kernel_size[0], first.stride[0], first.padding[0]
-        # [C_out, C_in, k] -> [C_in * k, C_out], matching the window layout (C_in, k) below
-        self.weight = nn.Parameter(torch.stack([layer.weight.detach().permute(1, 2, 0).reshape(-1, layer.out_channels)
-                                                for layer in layers]).contiguous())
-        self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]).unsqueeze(1).contiguous())
+        self.stride, self.padding = first.stride[0], first.padding[0]
+        self.weight = nn.Parameter(torch.stack([layer.weight.detach() for layer in layers]).contiguous())
+        self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]).contiguous())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        s, n = x.shape[:2]
-        x = F.pad(x, (0, 0, self.padding, self.padding))
-        windows = x.unfold(2, self.kernel, self.stride)  # [S, n, L_out, C_in, k]
-        length = windows.shape[2]
-        out = torch.baddbmm(self.bias, windows.reshape(s, n * length, -1), self.weight)
-        return out.reshape(s, n, length, -1)
+        s = self.weight.shape[0]
+        return F.conv1d(x, self.weight.flatten(0, 1), self.bias.flatten(), self.stride, self.padding, groups=s)
 
 
 class SeedMLP(nn.Sequential):
@@ -183,14 +179,15 @@ class NavEncoder(nn.Module):
         s, n = lidar.shape[:2]
         scan = lidar.clamp(0.0, self.cfg.lidar_max_range) / self.cfg.lidar_max_range
         scan = -F.max_pool1d(-scan.reshape(s * n, 1, -1), self.cfg.lidar_pool)  # min-pool: keep the nearest return
-        x = scan.reshape(s, n, -1, 1)
+        x = scan.reshape(s, n, -1).transpose(0, 1)  # [n, S (x 1 channel), L]: the grouped convs' layout
         for conv in self.convs:
             x = torch.relu(conv(x))
+        x = x.reshape(n, s, -1).transpose(0, 1)  # [S, n, C * L]: per seed, as nn.Flatten orders a conv's output
         distance, bearing = goal[..., :1], goal[..., 1:2]
         goal_features = torch.cat(
             [distance / self.cfg.goal_distance_scale, torch.sin(bearing), torch.cos(bearing)], -1
         )
-        return torch.cat([x.reshape(s, n, -1), goal_features, velocity / self.velocity_scale], -1)
+        return torch.cat([x, goal_features, velocity / self.velocity_scale], -1)
 
 
 def conv_output_size(num_beams: int, cfg: ModelConfig) -> int:

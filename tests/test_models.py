@@ -23,9 +23,10 @@ def test_seed_layers_compute_each_seed_s_own_layer():
     convs = [nn.Conv1d(4, 6, 5, stride=2, padding=2) for _ in range(3)]
     linears = [nn.Linear(7, 5) for _ in range(3)]
     x = torch.randn(3, 10, 4, 45)  # [S, n, C_in, L]
-    out = SeedConv1d(convs)(x.transpose(-1, -2))  # channel-last in and out
+    out = SeedConv1d(convs)(x.transpose(0, 1).reshape(10, 3 * 4, 45))  # seed s: channels 4s..4s+3 in, 6s..6s+5 out
+    assert out.shape == (10, 3 * 6, 23)
     for s, conv in enumerate(convs):
-        torch.testing.assert_close(out[s].transpose(-1, -2), conv(x[s]), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(out.reshape(10, 3, 6, 23)[:, s], conv(x[s]), rtol=1e-5, atol=1e-5)
     y = torch.randn(3, 10, 7)
     for layers in (linears, [nn.Linear(7, 1) for _ in range(3)]):  # one output: the row-wise product
         out = SeedLinear(layers)(y)
