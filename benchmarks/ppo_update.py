@@ -1,0 +1,117 @@
+"""The student's PPO update alone, timed for 1 and more seeds stacked, without a simulator.
+
+    python benchmarks/ppo_update.py [--seeds 1 5] [--envs 2048] [--steps 32] [--minibatch 4096]
+                                    [--epochs 5] [--reps 3] [--device cpu|cuda] [--cudagraphs] [--json]
+
+``gcl bench train`` times whole iterations (collection, update, curriculum) of a config. This script
+isolates the update: for each ``S`` of ``--seeds`` it builds the default networks
+(:func:`gcl.models.make_agent_modules`, ``S`` seeds stacked) and a :class:`gcl.ppo.PPOAgent` with
+the given minibatch size and epochs, fills a batch of ``S * envs`` envs x ``steps`` steps with
+random observations in the BARN env's layout (720-beam lidar in metres, goal, velocity) and
+actions from the actor, and times ``--reps`` calls of ``PPOAgent.update`` after one untimed call
+(the CUDA-graph capture, with ``--cudagraphs``, happens there). The defaults are the ``fast``
+preset's batch (2048 envs x 32 steps per seed, minibatches of 4096, 5 epochs: 80 gradient steps).
+
+Columns: seconds per update, milliseconds per gradient step, and the update's rate in transitions
+per second (``S * envs * steps / seconds``); ``x S=first`` is a row's rate over the first row's.
+This folder is not part of the installed package; ``gcl`` must be importable (``pip install -e .``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Composite, Unbounded
+
+from barn_nav.sim.config import SimConfig
+from gcl.models import ModelConfig, make_agent_modules
+from gcl.ppo import PPOAgent, PPOConfig
+
+NUM_BEAMS, MAX_RANGE = 720, SimConfig.max_range  # beams, metres
+LOW, HIGH = torch.tensor([-1.0, -3.14]), torch.tensor([2.0, 3.14])
+
+
+class BarnSpecs:
+    """The BARN env's spec layout for ``n`` envs, without a simulator."""
+
+    def __init__(self, n: int, device: torch.device):
+        self.action_spec = Bounded(LOW.expand(n, 2), HIGH.expand(n, 2), shape=(n, 2), device=device)
+        self.observation_spec = Composite(lidar=Unbounded(shape=(n, NUM_BEAMS)), goal=Unbounded(shape=(n, 2)),
+                                          velocity=Unbounded(shape=(n, 2)), shape=(n,), device=device)
+
+
+def random_batch(actor, n: int, steps: int, device: torch.device, gen: torch.Generator) -> TensorDict:
+    """A collected batch ``[n, steps]`` of random observations, the actor's actions and random rewards."""
+
+    def observations():
+        return {"lidar": torch.rand(n, steps, NUM_BEAMS, generator=gen, device=device) * MAX_RANGE,
+                "goal": torch.randn(n, steps, 2, generator=gen, device=device),
+                "velocity": torch.randn(n, steps, 2, generator=gen, device=device)}
+
+    batch = TensorDict(observations(), [n, steps], device=device)
+    with torch.no_grad():
+        actor(batch)
+    done = torch.rand(n, steps, 1, generator=gen, device=device) < 0.01
+    batch["next"] = TensorDict({**observations(), "reward": torch.randn(n, steps, 1, generator=gen, device=device),
+                                "done": done, "terminated": done.clone()}, [n, steps], device=device)
+    return batch
+
+
+def time_update(seeds: int, args, device: torch.device) -> dict:
+    n = seeds * args.envs
+    torch.manual_seed(0)
+    initialisers = [torch.random.fork_rng] * seeds if seeds > 1 else None
+    actor, critic = make_agent_modules(ModelConfig(), BarnSpecs(n, device), initialisers)
+    actor, critic = actor.to(device), critic.to(device)
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs),
+                     seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs)
+    gen = torch.Generator(device=device).manual_seed(0)
+    batch = random_batch(actor, n, args.steps, device, gen)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    t0 = time.perf_counter()
+    agent.update(batch)  # compiles / captures
+    sync()
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(args.reps):
+        agent.update(batch)
+    sync()
+    seconds = (time.perf_counter() - t0) / args.reps
+    per_seed = args.envs * args.steps
+    steps = args.epochs * max(1, per_seed // min(args.minibatch, per_seed))
+    return {"seeds": seeds, "update_s": seconds, "step_ms": seconds / steps * 1e3, "gradient_steps": steps,
+            "transitions_per_s": n * args.steps / seconds, "first_update_s": first_s}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 5])
+    parser.add_argument("--envs", type=int, default=2048, help="envs per seed")
+    parser.add_argument("--steps", type=int, default=32, help="steps per env in the batch")
+    parser.add_argument("--minibatch", type=int, default=4096, help="minibatch size per seed")
+    parser.add_argument("--epochs", type=int, default=5)
+    parser.add_argument("--reps", type=int, default=3)
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--cudagraphs", action="store_true", help="the minibatch step as a CUDA graph (GPU only)")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    device = torch.device(args.device)
+    rows = [time_update(s, args, device) for s in args.seeds]
+    if args.json:
+        print(json.dumps({"device": str(device), "cudagraphs": args.cudagraphs, "rows": rows}, indent=1))
+        return 0
+    print(f"device {device}, {args.envs} envs x {args.steps} steps per seed, minibatch {args.minibatch}, "
+          f"{args.epochs} epochs, cudagraphs {args.cudagraphs}")
+    print(f"{'S':>3} {'update s':>9} {'ms/step':>8} {'transitions/s':>14} {'x S=' + str(rows[0]['seeds']):>7}")
+    for row in rows:
+        print(f"{row['seeds']:>3} {row['update_s']:>9.3f} {row['step_ms']:>8.2f} {row['transitions_per_s']:>14,.0f} "
+              f"{row['transitions_per_s'] / rows[0]['transitions_per_s']:>7.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
