@@ -228,7 +228,7 @@ class PPOAgent:
             flat = batch.select(*self.minibatch_keys, strict=False).reshape(-1)
             shuffled = flat[order].reshape(num_mb, s, mb)
             for i in range(num_mb):
-                rows.append(self._minibatch_step(shuffled[i]).get("scalars").clone())
+                rows.append(self._minibatch_step(shuffled[i]).get("scalars"))  # a fresh tensor (a graph replay clones)
             # one host sync per epoch: a non-finite step restores the weights and optimiser
             # state of before this update and raises, so no step of it is kept
             steps = torch.stack(rows)  # [steps, S, k]
