@@ -31,8 +31,9 @@ from barn_nav.sim.config import SimConfig
 from gcl.models import ModelConfig, make_agent_modules
 from gcl.ppo import PPOAgent, PPOConfig
 
-NUM_BEAMS, MAX_RANGE = 720, SimConfig.max_range  # beams, metres
-LOW, HIGH = torch.tensor([-1.0, -3.14]), torch.tensor([2.0, 3.14])
+SIM = SimConfig()  # the env's defaults: beams, lidar range (m), action bounds (m/s, rad/s)
+NUM_BEAMS, MAX_RANGE = SIM.num_beams, SIM.max_range
+LOW, HIGH = torch.tensor([SIM.v_min, -SIM.w_max]), torch.tensor([SIM.v_max, SIM.w_max])
 
 
 class BarnSpecs:

@@ -2,8 +2,8 @@
 
 Seeds as a batch dimension. Every layer holds the weights of ``S`` independent networks,
 stacked along a leading seed dimension (``num_seeds``), and one call runs all of them: the
-linear and convolution layers are batched matrix products (``torch.baddbmm``), so ``S``
-networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
+linear layers are batched matrix products (``torch.baddbmm``) and the convolutions grouped
+convolutions with one group per seed, so ``S`` networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
 *seed-major*: the leading batch dimension has ``S * k`` rows, rows ``[s * k, (s + 1) * k)``
 belong to seed ``s`` (``[S * N]`` envs, ``[S * N, T]`` collected batches, ``[S, B]``
 minibatches all qualify). With ``S = 1`` these are ordinary networks over any batch.
