@@ -208,9 +208,9 @@ class PPOAgent:
             TrainingDiverged: a loss or gradient norm of some seed is NaN/inf. Every seed's
                 weights and optimiser state are put back to what they were before this update.
 
-        The loop queues its minibatch steps without waiting for the device (finiteness is
-        checked once per epoch, the scalars are read once per update), so on a GPU the
-        Python side runs ahead of the kernels.
+        The loop queues its minibatch steps without waiting for the device (finiteness and the
+        scalars are read once, after the last epoch), so on a GPU the Python side runs ahead of
+        the kernels.
         """
         s = self.num_seeds
         per_seed = batch.numel() // s
@@ -229,13 +229,14 @@ class PPOAgent:
             shuffled = flat[order].reshape(num_mb, s, mb)
             for i in range(num_mb):
                 rows.append(self._minibatch_step(shuffled[i]).get("scalars"))  # a fresh tensor (a graph replay clones)
-            # one host sync per epoch: a non-finite step restores the weights and optimiser
-            # state of before this update and raises, so no step of it is kept
-            steps = torch.stack(rows)  # [steps, S, k]
-            finite = torch.isfinite(steps).all(-1).all(0)
-            if not bool(finite.all()):
-                self._restore(before)
-                raise TrainingDiverged(self._divergence_message(steps, finite, num_mb))
+        # one host sync per update: a non-finite step (of any epoch; the steps after it ran on
+        # non-finite weights) restores the weights and optimiser state of before this update and
+        # raises, so no step of it is kept
+        steps = torch.stack(rows)  # [steps, S, k]
+        finite = torch.isfinite(steps).all(-1).all(0)
+        if not bool(finite.all()):
+            self._restore(before)
+            raise TrainingDiverged(self._divergence_message(steps, finite, num_mb))
         self.updates += 1
         advantage = batch["advantage"].reshape(s, -1).float()
         value = batch["state_value"].reshape(s, -1).float()

@@ -244,6 +244,29 @@ def test_gcl_teacher_state_records_the_task_played(real_tasks):
     assert 0.0 <= logs["curriculum/fraction_real"] <= 1.0 and logs["curriculum/task_path_length"] >= 10.0
 
 
+def test_path_length_is_logged_every_interval_and_the_count_survives_a_checkpoint(real_tasks):
+    import dataclasses
+
+    from gcl.curriculum.methods import CurriculumLogConfig
+
+    cfg = dataclasses.replace(method_cfg("base_rl"), log=CurriculumLogConfig(path_length_sample=2,
+                                                                              path_length_interval=3))
+
+    def logged(cur, iterations):
+        out = []
+        for _ in range(iterations):
+            step(cur.transform, [1.0, 1.0], done_envs=[0, 1])  # both slots finish: new tasks are given
+            out.append("curriculum/task_path_length" in cur.update()[0])
+        return out
+
+    cur = build_curriculum(cfg, real_tasks, num_slots=2, device="cpu", seed=0)
+    cur.transform._reset_env_preprocess(None)
+    assert logged(cur, 4) == [True, False, False, True]
+    resumed = build_curriculum(cfg, real_tasks, num_slots=2, device="cpu", seed=0)
+    resumed.load_state_dict(cur.state_dict())
+    assert logged(resumed, 3) == logged(cur, 3) == [False, False, True]
+
+
 def test_gcl_grounding_frequency_end_to_end(real_tasks):
     cur = build_curriculum(method_cfg("gcl"), real_tasks, num_slots=8, device="cpu", seed=0)
     drawn = cur.sampler.sample(torch.arange(2000) % 8)

@@ -152,6 +152,21 @@ def test_mjx_route_cache_gives_the_computed_fields():
     np.testing.assert_array_equal(np.asarray(cached.state.route_field), np.asarray(reference.state.route_field))
 
 
+def test_mujoco_route_cache_starting_over_keeps_the_rows_it_held(monkeypatch):
+    from barn_nav.sim import mujoco_backend
+
+    monkeypatch.setattr(mujoco_backend, "ROUTE_CACHE_TASKS", 2)
+    pool = torch.from_numpy(default_taskset().grids[:3])
+    backend = make_backend("mujoco", 2, device="cpu")
+    reference = route.route_field(pool.numpy(), np)
+    everyone = torch.ones(2, dtype=torch.bool)
+    backend.reset(everyone, pool[[0, 1]])  # the cache holds tasks 0 and 1 (the first reset's empty grid went)
+    # task 0 is cached, task 2 is new: the cache is full and starts over, task 0's field still comes back
+    backend.reset(everyone, pool[[0, 2]])
+    np.testing.assert_array_equal(backend.route_field, reference[[0, 2]])
+    assert len(backend._route_cache) == 1
+
+
 def test_route_cache_starts_over_when_full():
     import jax.numpy as jnp
 

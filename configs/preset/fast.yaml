@@ -15,5 +15,8 @@ trainer:
 ppo:
   minibatch_size: 4096   # 16 minibatches x 5 epochs = 80 gradient steps per 65 k-transition batch
   anneal_lr: true
+method:
+  log:
+    path_length_interval: 4  # the curriculum log's path lengths (host, ~3.5 ms a task) every 4th iteration
 compile:
   cudagraphs: true       # the policy's network and the PPO minibatch step replayed as CUDA graphs

@@ -26,8 +26,9 @@
     :class:`gcl.teacher.TeacherConfig` (``history``, ``state``, ``task_in_state``,
     ``perf_in_state``, ``ppo`` ...).
 ``log``
-    ``path_length_sample``: tasks given per iteration whose shortest path is
-    measured for the difficulty log.
+    ``path_length_sample``: tasks given per measured iteration whose shortest path is
+    measured for the difficulty log; ``path_length_interval``: measured every that many
+    iterations (the first one included); each measurement costs about 3.5 ms a task on the host.
 """
 
 from __future__ import annotations
@@ -82,10 +83,11 @@ class VAEDecoderConfig:
 
 @dataclasses.dataclass(frozen=True)
 class CurriculumLogConfig:
-    """What the curriculum measures for its log: ``path_length_sample`` tasks given per iteration
-    whose shortest path is computed."""
+    """What the curriculum measures for its log: the shortest path of ``path_length_sample`` tasks given,
+    every ``path_length_interval`` iterations (the host computes them, about 3.5 ms a task)."""
 
     path_length_sample: int = setting(16, ge=1)
+    path_length_interval: int = setting(1, ge=1)
 
     def __post_init__(self):
         check_fields(self)
@@ -130,13 +132,14 @@ class Curriculum:
     """
 
     def __init__(self, name: str, transform: CurriculumTransform, sampler: TaskSampler,
-                 decoder: TaskDecoder | None = None, path_length_sample: int = 16):
+                 decoder: TaskDecoder | None = None, path_length_sample: int = 16, path_length_interval: int = 1):
         self.name = name
         self.transform = transform
         self.sampler = sampler
         self.decoder = decoder
         self.uses_antagonist = transform.agents_per_slot == 2
-        self.path_length_sample = path_length_sample
+        self.path_length_sample, self.path_length_interval = path_length_sample, path_length_interval
+        self.updates = 0  # boundaries passed (the path-length log runs on every path_length_interval-th)
         self.progress = 0.0
         self._repairs_seen = (0, 0, 0)
 
@@ -165,7 +168,8 @@ class Curriculum:
                 logs[f"curriculum/{key}"] = scalars[key]
         if given is not None:
             logs["curriculum/task_density"] = interior_density(given).mean().tolist()
-            logs["curriculum/task_path_length"] = self._mean_path_length(given)
+            if self.updates % self.path_length_interval == 0:
+                logs["curriculum/task_path_length"] = self._mean_path_length(given)
         if isinstance(self.sampler, OrderedTaskSampler):
             logs["curriculum/window_fraction"] = self.sampler.window() / len(self.sampler.order)
         if self.decoder is not None:
@@ -175,6 +179,7 @@ class Curriculum:
             logs["curriculum/decoded"] = float(delta[0])
             logs["curriculum/decode_resampled"] = float(delta[1])
             logs["curriculum/decode_fallback"] = float(delta[2])
+        self.updates += 1
         return logs, restart
 
     def _mean_path_length(self, tasks: torch.Tensor) -> float:
@@ -194,13 +199,14 @@ class Curriculum:
         return self.transform.slot_task[slots].cpu()
 
     def state_dict(self) -> dict:
-        return {"name": self.name, "progress": self.progress, "sampler": self.sampler.state_dict(),
-                "transform": self.transform.curriculum_state()}
+        return {"name": self.name, "progress": self.progress, "updates": self.updates,
+                "sampler": self.sampler.state_dict(), "transform": self.transform.curriculum_state()}
 
     def load_state_dict(self, state: dict) -> None:
         if state.get("name") != self.name:
             raise UserError(f"curriculum state is for method {state.get('name')!r}, not {self.name!r}")
         self.set_progress(state["progress"])
+        self.updates = int(state.get("updates", 0))  # checkpoints of before the counter: count from 0
         self.sampler.load_state_dict(state["sampler"])
         self.transform.load_curriculum_state(state["transform"])
 
@@ -250,4 +256,5 @@ def build_curriculum(cfg: MethodConfig, real_tasks: TaskSet, num_slots: int, dev
                                             seed=seed + 1)
     transform = CurriculumTransform(sampler, num_slots, agents_per_slot=2 if cfg.antagonist else 1,
                                     regret=cfg.regret, episodes_per_task=cfg.episodes_per_task)
-    return Curriculum(cfg.name, transform, sampler, decoder, cfg.log.path_length_sample)
+    return Curriculum(cfg.name, transform, sampler, decoder, cfg.log.path_length_sample,
+                      cfg.log.path_length_interval)

@@ -116,10 +116,11 @@ class MujocoBackend:
             if k not in self._route_cache:
                 first.setdefault(k, i)
         missing = dict(zip(first, route.route_field(grids[list(first.values())], np))) if first else {}
-        if len(self._route_cache) + len(missing) > ROUTE_CACHE_TASKS:
+        fields = np.stack([missing[k] if k in missing else self._route_cache[k] for k in keys])
+        if len(self._route_cache) + len(missing) > ROUTE_CACHE_TASKS:  # read before the cache starts over
             self._route_cache.clear()
         self._route_cache.update(missing)
-        return np.stack([missing[k] if k in missing else self._route_cache[k] for k in keys])
+        return fields
 
     def _route_distance(self, pose: np.ndarray) -> np.ndarray | None:
         if self.reward.progress_distance != "route":
