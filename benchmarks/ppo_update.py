@@ -28,7 +28,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 
 from barn_nav.sim.config import SimConfig
-from gcl.models import ModelConfig, make_agent_modules
+from gcl.models import CONV_IMPLS, ModelConfig, make_agent_modules
 from gcl.ppo import PPOAgent, PPOConfig
 
 SIM = SimConfig()  # the env's defaults: beams, lidar range (m), action bounds (m/s, rad/s)
@@ -66,7 +66,7 @@ def time_update(seeds: int, args, device: torch.device) -> dict:
     n = seeds * args.envs
     torch.manual_seed(0)
     initialisers = [torch.random.fork_rng] * seeds if seeds > 1 else None
-    actor, critic = make_agent_modules(ModelConfig(), BarnSpecs(n, device), initialisers)
+    actor, critic = make_agent_modules(ModelConfig(conv_impl=args.conv_impl), BarnSpecs(n, device), initialisers)
     actor, critic = actor.to(device), critic.to(device)
     agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs),
                      seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs)
@@ -98,15 +98,18 @@ def main(argv=None) -> int:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--cudagraphs", action="store_true", help="the minibatch step as a CUDA graph (GPU only)")
+    parser.add_argument("--conv-impl", choices=CONV_IMPLS, default=ModelConfig.conv_impl,
+                        help="model.conv_impl: grouped conv1d or batched matmuls of the windows")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     rows = [time_update(s, args, device) for s in args.seeds]
     if args.json:
-        print(json.dumps({"device": str(device), "cudagraphs": args.cudagraphs, "rows": rows}, indent=1))
+        print(json.dumps({"device": str(device), "cudagraphs": args.cudagraphs, "conv_impl": args.conv_impl,
+                          "rows": rows}, indent=1))
         return 0
     print(f"device {device}, {args.envs} envs x {args.steps} steps per seed, minibatch {args.minibatch}, "
-          f"{args.epochs} epochs, cudagraphs {args.cudagraphs}")
+          f"{args.epochs} epochs, cudagraphs {args.cudagraphs}, conv_impl {args.conv_impl}")
     print(f"{'S':>3} {'update s':>9} {'ms/step':>8} {'transitions/s':>14} {'x S=' + str(rows[0]['seeds']):>7}")
     for row in rows:
         print(f"{row['seeds']:>3} {row['update_s']:>9.3f} {row['step_ms']:>8.2f} {row['transitions_per_s']:>14,.0f} "

@@ -3,7 +3,8 @@
 Seeds as a batch dimension. Every layer holds the weights of ``S`` independent networks,
 stacked along a leading seed dimension (``num_seeds``), and one call runs all of them: the
 linear layers are batched matrix products (``torch.baddbmm``) and the convolutions grouped
-convolutions with one group per seed, so ``S`` networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
+convolutions with one group per seed (or, with ``conv_impl="windows"``, batched matrix products
+of the scan's windows), so ``S`` networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
 *seed-major*: the leading batch dimension has ``S * k`` rows, rows ``[s * k, (s + 1) * k)``
 belong to seed ``s`` (``[S * N]`` envs, ``[S * N, T]`` collected batches, ``[S, B]``
 minibatches all qualify). With ``S = 1`` these are ordinary networks over any batch.
@@ -46,6 +47,9 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from barn_nav.sim.config import SimConfig, check_fields, setting
 
+#: the implementations of the seed-stacked convolutions (``ModelConfig.conv_impl``)
+CONV_IMPLS: tuple[str, str] = ("grouped", "windows")
+
 #: observation keys the networks read, in argument order
 OBS_KEYS: tuple[str, str, str] = ("lidar", "goal", "velocity")
 
@@ -74,6 +78,10 @@ class ModelConfig:
         goal_distance_scale: metres that map to 1.0 in the goal-distance feature.
         conv_channels: output channels of each stride-2 conv layer over the pooled scan.
         conv_kernel: kernel size of every conv layer.
+        conv_impl: how the seed-stacked convs run: ``grouped`` (one grouped ``conv1d`` per layer,
+            cuDNN / oneDNN; :class:`SeedConv1d`) or ``windows`` (the ``k`` strided windows of the
+            scan stacked and one batched matmul per layer; :class:`SeedWindowConv1d`). The same
+            function of the same parameters (up to float rounding), so checkpoints load into either.
         hidden: widths of the MLP head after the encoder.
         init_log_std: initial policy log standard deviation (before the tanh squash).
     """
@@ -83,6 +91,7 @@ class ModelConfig:
     goal_distance_scale: float = setting(10.0, gt=0)
     conv_channels: tuple[int, ...] = setting((16, 32, 32), ge=1)
     conv_kernel: int = setting(5, ge=1)
+    conv_impl: str = setting("grouped", choices=CONV_IMPLS)
     hidden: tuple[int, ...] = setting((256, 256), ge=1)
     init_log_std: float = -0.5
 
@@ -145,6 +154,27 @@ class SeedConv1d(nn.Module):
         return F.conv1d(x, self.weight.flatten(0, 1), self.bias.flatten(), self.stride, self.padding, groups=s)
 
 
+class SeedWindowConv1d(SeedConv1d):
+    """:class:`SeedConv1d`'s convolutions, channels last, as one batched matmul of the scan's windows:
+    ``[S, n, L, C_in] -> [S, n, L_out, C_out]``.
+
+    The ``k`` windows are ``k`` strided slices of the padded input stacked into ``[S, n * L_out,
+    C_in * k]`` and multiplied by each seed's ``weight [S, C_out, C_in, k]`` flattened to ``[S, C_out,
+    C_in * k]`` (``torch.baddbmm``). The parameters, and so the checkpoints, are :class:`SeedConv1d`'s.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        s, n, length, channels = x.shape
+        kernel = self.weight.shape[-1]
+        out_length = (length + 2 * self.padding - kernel) // self.stride + 1
+        x = F.pad(x, (0, 0, self.padding, self.padding))
+        span = self.stride * (out_length - 1) + 1
+        windows = torch.stack([x[:, :, j: j + span: self.stride] for j in range(kernel)], -1)  # [S, n, L_out, C, k]
+        y = torch.baddbmm(self.bias[:, None, :], windows.reshape(s, n * out_length, channels * kernel),
+                          self.weight.flatten(2).transpose(1, 2))
+        return y.reshape(s, n, out_length, -1)
+
+
 class SeedMLP(nn.Sequential):
     """``S`` MLPs with tanh between their :class:`SeedLinear` layers: ``[S, n, in] -> [S, n, out]``."""
 
@@ -172,17 +202,24 @@ class NavEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.register_buffer("velocity_scale", torch.as_tensor(velocity_scale, dtype=torch.float32))
-        self.convs = nn.ModuleList(SeedConv1d(stacked) for stacked in zip(*convs))
+        layer = SeedWindowConv1d if cfg.conv_impl == "windows" else SeedConv1d
+        self.convs = nn.ModuleList(layer(stacked) for stacked in zip(*convs))
         self.out_features = conv_output_size(num_beams, cfg) + 3 + 2
 
     def forward(self, lidar: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
         s, n = lidar.shape[:2]
         scan = lidar.clamp(0.0, self.cfg.lidar_max_range) / self.cfg.lidar_max_range
         scan = -F.max_pool1d(-scan.reshape(s * n, 1, -1), self.cfg.lidar_pool)  # min-pool: keep the nearest return
-        x = scan.reshape(s, n, -1).transpose(0, 1)  # [n, S (x 1 channel), L]: the grouped convs' layout
-        for conv in self.convs:
-            x = torch.relu(conv(x))
-        x = x.reshape(n, s, -1).transpose(0, 1)  # [S, n, C * L]: per seed, as nn.Flatten orders a conv's output
+        if self.cfg.conv_impl == "windows":
+            x = scan.reshape(s, n, -1, 1)  # [S, n, L, 1 channel]: channels last
+            for conv in self.convs:
+                x = torch.relu(conv(x))
+            x = x.transpose(-1, -2).reshape(s, n, -1)  # [S, n, C * L]: as nn.Flatten orders a conv's output
+        else:
+            x = scan.reshape(s, n, -1).transpose(0, 1)  # [n, S (x 1 channel), L]: the grouped convs' layout
+            for conv in self.convs:
+                x = torch.relu(conv(x))
+            x = x.reshape(n, s, -1).transpose(0, 1)  # [S, n, C * L]: per seed, as nn.Flatten orders a conv's output
         distance, bearing = goal[..., :1], goal[..., 1:2]
         goal_features = torch.cat(
             [distance / self.cfg.goal_distance_scale, torch.sin(bearing), torch.cos(bearing)], -1

@@ -4,6 +4,7 @@ seed's sampled actions do not depend on the seeds beside it."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 
 import pytest
 import torch
@@ -11,7 +12,8 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from gcl.models import ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SquashedNormal, make_agent_modules
+from gcl.models import (ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SeedWindowConv1d, SquashedNormal,
+                        make_agent_modules)
 
 from test_ppo import N, Specs, observations
 
@@ -27,6 +29,10 @@ def test_seed_layers_compute_each_seed_s_own_layer():
     assert out.shape == (10, 3 * 6, 23)
     for s, conv in enumerate(convs):
         torch.testing.assert_close(out.reshape(10, 3, 6, 23)[:, s], conv(x[s]), rtol=1e-5, atol=1e-5)
+    windows = SeedWindowConv1d(convs)(x.transpose(-1, -2))  # channels last: [S, n, L, C_in] -> [S, n, L_out, C_out]
+    assert windows.shape == (3, 10, 23, 6)
+    for s, conv in enumerate(convs):
+        torch.testing.assert_close(windows[s].transpose(-1, -2), conv(x[s]), rtol=1e-5, atol=1e-5)
     y = torch.randn(3, 10, 7)
     for layers in (linears, [nn.Linear(7, 1) for _ in range(3)]):  # one output: the row-wise product
         out = SeedLinear(layers)(y)
@@ -75,3 +81,26 @@ def test_a_batch_that_is_not_seed_major_is_an_error():
     actor, _ = make_agent_modules(ModelConfig(conv_channels=(4,), hidden=(16,)), Specs, [torch.random.fork_rng] * 2)
     with pytest.raises(ValueError, match="not seed-major over 2 seeds"):
         actor(observations(torch.Generator().manual_seed(0))[:3])
+
+
+def test_the_two_conv_implementations_are_one_network():
+    """``model.conv_impl`` changes how the convs run, not the function: the same seed's networks agree, in their
+    outputs and their gradients, and a checkpoint of one loads into the other."""
+    cfg = ModelConfig(conv_channels=(4, 8), hidden=(16,))
+    nets = {}
+    for impl in ("grouped", "windows"):
+        torch.manual_seed(0)
+        nets[impl] = make_agent_modules(dataclasses.replace(cfg, conv_impl=impl), Specs())
+    assert nets["grouped"][0].state_dict().keys() == nets["windows"][0].state_dict().keys()
+    td = observations(torch.Generator().manual_seed(3))
+    outputs, grads = {}, {}
+    for impl, (actor, critic) in nets.items():
+        out = critic(actor(td.clone()))
+        out["state_value"].sum().add(out["loc"].square().sum()).backward()
+        outputs[impl] = out
+        grads[impl] = [p.grad for p in [*actor.parameters(), *critic.parameters()]]
+    for key in ("loc", "scale", "state_value"):
+        torch.testing.assert_close(outputs["windows"][key], outputs["grouped"][key], rtol=1e-5, atol=1e-5)
+    for a, b in zip(grads["windows"], grads["grouped"]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    nets["windows"][1].load_state_dict(nets["grouped"][1].state_dict())
