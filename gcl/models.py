@@ -79,8 +79,8 @@ class ModelConfig:
         conv_channels: output channels of each stride-2 conv layer over the pooled scan.
         conv_kernel: kernel size of every conv layer.
         conv_impl: how the seed-stacked convs run: ``grouped`` (one grouped ``conv1d`` per layer,
-            cuDNN / oneDNN; :class:`SeedConv1d`) or ``windows`` (the ``k`` strided windows of the
-            scan stacked and one batched matmul per layer; :class:`SeedWindowConv1d`). The same
+            cuDNN / oneDNN; :class:`SeedConv1d`) or ``windows`` (the scan's windows, ``Tensor.unfold``,
+            and one batched matmul per layer; :class:`SeedWindowConv1d`). The same
             function of the same parameters (up to float rounding), so checkpoints load into either.
         hidden: widths of the MLP head after the encoder.
         init_log_std: initial policy log standard deviation (before the tanh squash).
@@ -153,26 +153,39 @@ class SeedConv1d(nn.Module):
         s = self.weight.shape[0]
         return F.conv1d(x, self.weight.flatten(0, 1), self.bias.flatten(), self.stride, self.padding, groups=s)
 
+    def from_scan(self, scan: torch.Tensor) -> torch.Tensor:
+        """The first layer's input from one-channel scans ``[S, n, L]``: ``[n, S (x 1 channel), L]``."""
+        return scan.transpose(0, 1)
+
+    def to_features(self, x: torch.Tensor) -> torch.Tensor:
+        """The last layer's output ``[n, S * C, L]`` as ``[S, n, C * L]`` (per seed, as ``nn.Flatten`` orders it)."""
+        return x.reshape(x.shape[0], self.weight.shape[0], -1).transpose(0, 1)
+
 
 class SeedWindowConv1d(SeedConv1d):
     """:class:`SeedConv1d`'s convolutions, channels last, as one batched matmul of the scan's windows:
     ``[S, n, L, C_in] -> [S, n, L_out, C_out]``.
 
-    The ``k`` windows are ``k`` strided slices of the padded input stacked into ``[S, n * L_out,
-    C_in * k]`` and multiplied by each seed's ``weight [S, C_out, C_in, k]`` flattened to ``[S, C_out,
-    C_in * k]`` (``torch.baddbmm``). The parameters, and so the checkpoints, are :class:`SeedConv1d`'s.
+    The padded input's windows (``Tensor.unfold``, a view ``[S, n, L_out, C_in, k]``) are multiplied
+    by each seed's ``weight [S, C_out, C_in, k]`` flattened to ``[S, C_out, C_in * k]`` in one
+    ``torch.baddbmm``. The parameters, and so the checkpoints, are :class:`SeedConv1d`'s.
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        s, n, length, channels = x.shape
-        kernel = self.weight.shape[-1]
-        out_length = (length + 2 * self.padding - kernel) // self.stride + 1
-        x = F.pad(x, (0, 0, self.padding, self.padding))
-        span = self.stride * (out_length - 1) + 1
-        windows = torch.stack([x[:, :, j: j + span: self.stride] for j in range(kernel)], -1)  # [S, n, L_out, C, k]
-        y = torch.baddbmm(self.bias[:, None, :], windows.reshape(s, n * out_length, channels * kernel),
+        s, n = x.shape[:2]
+        windows = F.pad(x, (0, 0, self.padding, self.padding)).unfold(2, self.weight.shape[-1], self.stride)
+        out_length = windows.shape[2]
+        y = torch.baddbmm(self.bias[:, None, :], windows.reshape(s, n * out_length, -1),
                           self.weight.flatten(2).transpose(1, 2))
         return y.reshape(s, n, out_length, -1)
+
+    def from_scan(self, scan: torch.Tensor) -> torch.Tensor:
+        """``[S, n, L]`` -> ``[S, n, L, 1 channel]``: channels last."""
+        return scan.unsqueeze(-1)
+
+    def to_features(self, x: torch.Tensor) -> torch.Tensor:
+        """``[S, n, L, C]`` -> ``[S, n, C * L]`` (as ``nn.Flatten`` orders a conv's output)."""
+        return x.transpose(-1, -2).flatten(2)
 
 
 class SeedMLP(nn.Sequential):
@@ -210,16 +223,10 @@ class NavEncoder(nn.Module):
         s, n = lidar.shape[:2]
         scan = lidar.clamp(0.0, self.cfg.lidar_max_range) / self.cfg.lidar_max_range
         scan = -F.max_pool1d(-scan.reshape(s * n, 1, -1), self.cfg.lidar_pool)  # min-pool: keep the nearest return
-        if self.cfg.conv_impl == "windows":
-            x = scan.reshape(s, n, -1, 1)  # [S, n, L, 1 channel]: channels last
-            for conv in self.convs:
-                x = torch.relu(conv(x))
-            x = x.transpose(-1, -2).reshape(s, n, -1)  # [S, n, C * L]: as nn.Flatten orders a conv's output
-        else:
-            x = scan.reshape(s, n, -1).transpose(0, 1)  # [n, S (x 1 channel), L]: the grouped convs' layout
-            for conv in self.convs:
-                x = torch.relu(conv(x))
-            x = x.reshape(n, s, -1).transpose(0, 1)  # [S, n, C * L]: per seed, as nn.Flatten orders a conv's output
+        x = self.convs[0].from_scan(scan.reshape(s, n, -1))  # each conv implementation's own layout
+        for conv in self.convs:
+            x = torch.relu(conv(x))
+        x = self.convs[-1].to_features(x)  # [S, n, C * L]
         distance, bearing = goal[..., :1], goal[..., 1:2]
         goal_features = torch.cat(
             [distance / self.cfg.goal_distance_scale, torch.sin(bearing), torch.cos(bearing)], -1
