@@ -4,4 +4,5 @@ import sys
 
 from gcl.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned worker process imports this module (gcl experiment --workers)
+    sys.exit(main())

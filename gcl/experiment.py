@@ -7,6 +7,7 @@ run ends with its test-split evaluation (the trainer's final test, ``eval/test.j
     EXP/experiment.json        what the experiment is and every command that worked on it
     EXP/<method>/s<seed>/      ordinary run directories (gcl.runs: config.yaml, metrics.csv,
                                checkpoints/last.pt, eval/test.json, media/ ...)
+    EXP/logs/<method>.log      a method's output when it trained in a worker process (--workers > 1)
     EXP/incomplete/<method>_<date>_<time>/
                                a method's runs set aside because a command ended before their
                                first checkpoint (nothing to resume from); the method starts again
@@ -20,7 +21,7 @@ run ends with its test-split evaluation (the trainer's final test, ``eval/test.j
                                                envs, frames_per_env, student_env_steps per run
     commands                                   one entry per command, appended when it starts and
                                                rewritten as it goes: argv, started (ISO), wall_s,
-                                               device, git, status (running | done | time limit |
+                                               device, git, workers, status (running | done | time limit |
                                                signal | error), trained (started new), resumed,
                                                skipped (finished before), finished (by this command),
                                                remaining (unfinished after it), set_aside, method_wall_s
@@ -34,7 +35,10 @@ experiment directory's name; the trainer gives each run the method as job type a
 ``<method>``, ``seed=<s>``.
 
 A command may stop early (``deadline``: after it, training stops at the next iteration
-boundary with a checkpoint; no method starts after it). Running the same command again skips
+boundary with a checkpoint; no method starts after it). With ``workers`` > 1 up to that many
+methods train at once, each in a spawned process of its own on the same device, which overlaps
+one method's host work (curriculum, evaluation, compilation) with another's GPU work; what
+each method computes does not depend on it. Running the same command again skips
 the finished methods (every seed has ``eval/test.json``), resumes the interrupted ones (from
 their checkpoints) and starts the rest.
 """
@@ -243,7 +247,7 @@ def _git() -> dict[str, Any]:
     from gcl.resources import checkout_root
 
     repo = checkout_root()
-    return git_info(repo) if repo is not None else {"commit": None, "dirty": None}
+    return git_info(repo)
 
 
 def device_name() -> str:
@@ -291,9 +295,111 @@ def method_trainer(method_dir: Path, overrides: list[str], seeds: Sequence[int])
     return Trainer(compose([*overrides, f"seeds=[{','.join(str(s) for s in seeds)}]", f"run_dir={method_dir}"]))
 
 
+def train_method(method_dir: Path, overrides: list[str], seeds: Sequence[int], deadline: float | None,
+                 cancelled: Callable[[], bool] = lambda: False) -> int | None:
+    """Train (or resume) one method's seeds until they finish or ``deadline``; the signal that stopped it, if any.
+
+    ``cancelled()`` is asked once the trainer is built (a signal that came meanwhile): then it does not train.
+    """
+    trainer = method_trainer(method_dir, overrides, seeds)
+    try:
+        if not cancelled():
+            trainer.train(deadline=deadline)
+    finally:
+        trainer.close()
+    return trainer._stop_signal
+
+
+def log_path(exp_dir: str | os.PathLike, method: str) -> Path:
+    """``EXP/logs/<method>.log``: the output of a method trained in a worker process (``workers > 1``)."""
+    return Path(exp_dir) / "logs" / f"{method}.log"
+
+
+def _worker_main(method_dir: str, overrides: list[str], seeds: list[int], deadline: float | None, log: str) -> None:
+    """A worker process's work (``multiprocessing`` spawn target): one method, its output appended to ``log``.
+
+    It exits 0 when the method finished or stopped at ``deadline``, ``128 + signal`` when a signal
+    stopped it (its checkpoint is saved), 1 on an error (the traceback ends the log). It dies with
+    the experiment's process (``PR_SET_PDEATHSIG``: SIGTERM, which checkpoints at the next iteration
+    boundary).
+    """
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    os.setpgrp()  # a terminal's Ctrl-C reaches the experiment's process, which passes it on once
+    early: list[int] = []  # a signal while the trainer is being built (its own handlers take over in train)
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda signum, frame: early.append(signum))
+    with open(log, "a", buffering=1) as out:
+        os.dup2(out.fileno(), 1)
+        os.dup2(out.fileno(), 2)
+        sys.stdout = sys.stderr = out
+        stopped = train_method(Path(method_dir), overrides, seeds, deadline, cancelled=lambda: bool(early))
+    stopped = early[0] if early else stopped
+    sys.exit(0 if stopped is None else 128 + int(stopped))
+
+
+class _MethodJob:
+    """One method's training: in this process (``workers == 1``; done when constructed) or in a spawned worker."""
+
+    def __init__(self, exp_dir: Path, method: str, overrides: list[str], seeds: Sequence[int],
+                 deadline: float | None, in_worker: bool, cancelled: Callable[[], bool]):
+        self.method, self.start = method, time.monotonic()
+        self.stop_signal: int | None = None
+        self.process = None
+        if not in_worker:
+            self.stop_signal = train_method(exp_dir / method, overrides, seeds, deadline, cancelled)
+            self.end = time.monotonic()
+            return
+        import multiprocessing
+
+        log = log_path(exp_dir, method)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        self.log = log
+        self.process = multiprocessing.get_context("spawn").Process(
+            target=_worker_main, args=(str(exp_dir / method), list(overrides), list(seeds), deadline, str(log)),
+            name=f"gcl-{method}")
+        self.process.start()
+
+    def done(self) -> bool:
+        return self.process is None or not self.process.is_alive()
+
+    def collect(self) -> None:
+        """After :meth:`done`: the stop signal from the worker's exit status; a failed worker raises :class:`UserError`."""
+        if self.process is None:
+            return
+        self.process.join()
+        self.end = time.monotonic()
+        code = self.process.exitcode
+        if code is not None and (code > 128 or code < 0):  # stopped by a signal (negative: killed by it)
+            self.stop_signal = code - 128 if code > 128 else -code
+        elif code != 0:
+            tail = self.log.read_text(errors="replace").strip().splitlines()[-1:] if self.log.is_file() else []
+            raise UserError(f"experiment: method {self.method} failed in its worker (exit status {code}): "
+                            f"{tail[0] if tail else 'no output'}; its output is in {self.log}")
+
+    def send_signal(self, signum: int) -> None:
+        if self.process is not None and self.process.is_alive():
+            os.kill(self.process.pid, signum)
+
+
+def _wait_any(jobs: Sequence[_MethodJob]) -> list[_MethodJob]:
+    """Block until at least one of ``jobs`` is done; the done ones."""
+    from multiprocessing.connection import wait
+
+    while True:
+        done = [j for j in jobs if j.done()]
+        if done:
+            return done
+        wait([j.process.sentinel for j in jobs], timeout=1.0)
+
+
 # ------------------------------------------------------------------ the command
 def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline: float | None = None,
-                   argv: Sequence[str] | None = None, start: float | None = None,
+                   argv: Sequence[str] | None = None, start: float | None = None, workers: int = 1,
                    echo: Callable[[str], None] = print) -> dict[str, Any]:
     """One command's work on the experiment ``spec`` in ``exp_dir``; returns its ``commands`` entry.
 
@@ -301,7 +407,7 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
     before writing anything, appends this command to the record, then for each method in
     order: skips it when finished, resumes it when interrupted, else starts it (a method
     ``incomplete`` is first moved to ``EXP/incomplete/``). After ``deadline`` (a
-    ``time.monotonic()`` value) no method starts and the one training stops at its next
+    ``time.monotonic()`` value) no method starts and the ones training stop at their next
     iteration boundary with a checkpoint. SIGINT/SIGTERM stop the same way; the entry's
     ``status`` is then ``signal`` and ``signal`` its number.
 
@@ -312,8 +418,15 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
         argv: the command line stored in the record (default ``sys.argv``).
         start: the ``time.monotonic()`` value the command started at (its ``wall_s`` counts from
             there; default: now).
+        workers: methods trained at once. 1: one after the other, in this process. More: each
+            method in a spawned worker process (output in ``EXP/logs/<method>.log``), up to
+            ``workers`` of them sharing the GPU, so one method's host work (its curriculum,
+            evaluations, compilation) overlaps another's GPU work. A method's arithmetic is the
+            same either way; only the ``perf/`` timings of its ``metrics.csv`` tell them apart.
         echo: where the progress lines go.
     """
+    if workers < 1:
+        raise UserError(f"experiment: workers must be >= 1, got {workers}")
     exp_dir = Path(exp_dir)
     clock = time.monotonic() if start is None else start
     started = (_dt.datetime.now() - _dt.timedelta(seconds=time.monotonic() - clock)).isoformat(timespec="seconds")
@@ -322,7 +435,7 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
     record = _open_experiment(spec, exp_dir, protocol)
     entry: dict[str, Any] = {
         "argv": list(sys.argv if argv is None else argv), "started": started, "wall_s": 0.0,
-        "device": device_name(), "git": _git(),
+        "device": device_name(), "git": _git(), "workers": workers,
         "status": "running", "trained": [], "resumed": [], "skipped": [], "finished": [], "remaining": [],
         "set_aside": {}, "method_wall_s": {},
     }
@@ -337,26 +450,53 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
 
     save()
     stop: dict[str, int] = {}
+    running: dict[str, _MethodJob] = {}
+    labels = {m: f"[{i}/{len(spec.methods)}] {m}" for i, m in enumerate(spec.methods, 1)}
 
-    def on_signal(signum, frame) -> None:  # between trainings; the trainer's own handlers take over while it trains
+    def on_signal(signum, frame) -> None:  # the trainer's own handlers take over while it trains in this process
         if "signal" in stop:  # a second signal: stop now
             raise KeyboardInterrupt
         stop["signal"] = signum
-        echo(f"gcl: got {signal.Signals(signum).name}; stopping before the next method's training")
+        for job in running.values():  # workers: finish the iteration, checkpoint, stop
+            job.send_signal(signum)
+        echo(f"gcl: got {signal.Signals(signum).name}; stopping " + (
+            "the methods training at their next iteration boundary" if running else
+            "before the next method's training"))
+
+    def finish(job: _MethodJob) -> bool:
+        """Book a method's end; whether it finished."""
+        del running[job.method]
+        job.collect()
+        entry["method_wall_s"][job.method] = round(entry["method_wall_s"].get(job.method, 0.0)
+                                                   + job.end - job.start, 3)
+        done = method_state(exp_dir, job.method, spec.seeds) == "finished"
+        if done:
+            entry["finished"].append(job.method)
+        echo(f"{labels[job.method]}: {'finished' if done else 'stopped with a checkpoint'} "
+             f"({job.end - job.start:.1f} s)")
+        if job.stop_signal is not None:
+            stop.setdefault("signal", int(job.stop_signal))
+        save()
+        return done
 
     handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     echo(f"experiment {spec.name}: {exp_dir} ({len(spec.methods)} methods x {len(spec.seeds)} seeds "
-         f"{list(spec.seeds)}, preset {spec.preset}, {protocol['student_env_steps']} student env-steps a run)")
+         f"{list(spec.seeds)}, preset {spec.preset}, {protocol['student_env_steps']} student env-steps a run"
+         + (f", {workers} at once" if workers > 1 else "") + ")")
     status = "done"
     try:
-        for i, method in enumerate(spec.methods, 1):
+        for method in spec.methods:
             state = method_state(exp_dir, method, spec.seeds)
-            label = f"[{i}/{len(spec.methods)}] {method}"
             if state == "finished":
                 entry["skipped"].append(method)
-                echo(f"{label}: finished before, skipped")
+                echo(f"{labels[method]}: finished before, skipped")
                 continue
-            if "signal" in stop or (_deadline_passed(deadline) and (entry["trained"] or entry["resumed"])):
+            while len(running) >= workers and status == "done":  # wait for a free worker
+                for job in _wait_any(list(running.values())):
+                    if not finish(job) and "signal" not in stop:
+                        status = "time limit"  # stopped at the deadline
+            if "signal" in stop or status != "done" or (
+                    _deadline_passed(deadline) and (entry["trained"] or entry["resumed"])):
                 status = "signal" if "signal" in stop else "time limit"
                 break
             if state == "incomplete":
@@ -364,35 +504,27 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
                 aside.parent.mkdir(parents=True, exist_ok=True)
                 shutil.move(str(exp_dir / method), str(aside))
                 entry["set_aside"][method] = str(aside.relative_to(exp_dir))
-                echo(f"{label}: started before without a checkpoint to resume from; moved to {aside}, starting again")
+                echo(f"{labels[method]}: started before without a checkpoint to resume from; moved to {aside}, "
+                     f"starting again")
                 state = "new"
             entry["trained" if state == "new" else "resumed"].append(method)
             save()
-            echo(f"{label}: {'training' if state == 'new' else 'resuming'} seeds {list(spec.seeds)}")
-            start = time.monotonic()
-            trainer = method_trainer(exp_dir / method, spec.method_overrides(method, group), spec.seeds)
-            try:
-                if "signal" not in stop:  # one that came while the trainer was being built
-                    trainer.train(deadline=deadline)
-            finally:
-                trainer.close()
-            entry["method_wall_s"][method] = round(entry["method_wall_s"].get(method, 0.0)
-                                                   + time.monotonic() - start, 3)
-            done = method_state(exp_dir, method, spec.seeds) == "finished"
-            if done:
-                entry["finished"].append(method)
-            echo(f"{label}: {'finished' if done else 'stopped with a checkpoint'} "
-                 f"({time.monotonic() - start:.1f} s)")
-            if trainer._stop_signal is not None:
-                stop.setdefault("signal", int(trainer._stop_signal))
-            save()
-            if "signal" in stop:
-                status = "signal"
-                break
-            if not done:  # stopped at the deadline
-                status = "time limit"
-                break
+            echo(f"{labels[method]}: {'training' if state == 'new' else 'resuming'} seeds {list(spec.seeds)}"
+                 + (f" (output: {log_path(exp_dir, method)})" if workers > 1 else ""))
+            running[method] = _MethodJob(exp_dir, method, spec.method_overrides(method, group), spec.seeds,
+                                         deadline, in_worker=workers > 1, cancelled=lambda: "signal" in stop)
+        while running:
+            for job in _wait_any(list(running.values())):
+                if not finish(job) and "signal" not in stop:
+                    status = "time limit"
+        if "signal" in stop:
+            status = "signal"
     except BaseException:
+        for job in running.values():
+            job.send_signal(signal.SIGTERM)
+        for job in running.values():
+            if job.process is not None:
+                job.process.join(timeout=300)
         save("error")
         raise
     finally:

@@ -98,16 +98,19 @@ def open_run_dir(path: str | os.PathLike) -> RunDir:
     return run
 
 
-def git_info(repo: str | os.PathLike) -> dict[str, Any]:
+def git_info(repo: str | os.PathLike | None) -> dict[str, Any]:
     """``{"commit": sha or None, "dirty": bool or None}`` of the git checkout at ``repo``.
 
-    A copy of the tree without its ``.git`` (a remote machine's) has no commit of its own; there
-    ``GCL_GIT_COMMIT`` names the commit the copy was made from, recorded with ``dirty`` unknown.
+    A copy of the tree without its ``.git`` (a remote machine's; ``repo`` is then ``None`` or not a
+    checkout) has no commit of its own; there ``GCL_GIT_COMMIT`` names the commit the copy was made
+    from, recorded with ``dirty`` unknown.
     """
     def git(*args):
         return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
 
     fallback = {"commit": os.environ.get("GCL_GIT_COMMIT") or None, "dirty": None}
+    if repo is None:
+        return fallback
     try:
         head = git("rev-parse", "HEAD")
         if head.returncode != 0:
@@ -151,14 +154,15 @@ def write_meta(run: RunDir, repo: str | os.PathLike | None, extra: dict[str, Any
     """Record the gcl version, git commit, start time, host and library versions in ``meta.json``.
 
     ``repo`` is the git checkout gcl runs from (:func:`gcl.resources.checkout_root`), or
-    ``None`` for an installed package, whose ``git`` entry is then ``{"commit": null, "dirty": null}``.
+    ``None`` for an installed package or a copy without ``.git``, whose ``git`` entry is then
+    :func:`git_info`'s fallback (``GCL_GIT_COMMIT``, else ``null``).
     """
     import tensordict
     import torchrl
 
     meta = {
         "gcl": __version__,
-        "git": git_info(repo) if repo is not None else {"commit": None, "dirty": None},
+        "git": git_info(repo),
         "started": _dt.datetime.now().isoformat(timespec="seconds"),
         "host": platform.node(),
         "python": platform.python_version(),

@@ -115,10 +115,14 @@ def test_a_method_stopped_before_its_first_checkpoint_is_set_aside_and_restarted
     assert entry["trained"] == entry["finished"] == ["base_rl"] and method_state(exp, "base_rl", [0]) == "finished"
 
 
-def test_sigterm_stops_the_experiment_at_an_iteration_boundary_with_a_checkpoint(taskset_path, tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_sigterm_stops_the_experiment_at_an_iteration_boundary_with_a_checkpoint(taskset_path, tmp_path, workers):
+    """SIGTERM to the experiment's process; with workers it passes the signal on to them (``python -m gcl``: a
+    spawned worker imports the package's ``__main__`` without running the CLI again)."""
     exp = tmp_path / "exp"
-    cmd = [sys.executable, "-c", "import sys; from gcl.cli import main; sys.exit(main())", "experiment", "paper",
-           "--preset", "smoke", "--seed-list", "3", "--methods", "base_rl,manual_cl", "--out", str(exp),
+    launcher = (["-c", "import sys; from gcl.cli import main; sys.exit(main())"] if workers == 1 else ["-m", "gcl"])
+    cmd = [sys.executable, *launcher, "experiment", "paper", "--preset", "smoke", "--seed-list", "3",
+           "--methods", "base_rl,manual_cl", "--out", str(exp), "--workers", str(workers),
            *tiny(taskset_path, "trainer.iterations=100000")]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     metrics = exp / "base_rl" / "s3" / "metrics.csv"
@@ -133,9 +137,15 @@ def test_sigterm_stops_the_experiment_at_an_iteration_boundary_with_a_checkpoint
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err and "continue with: gcl experiment paper" in out
     (entry,) = record(exp)["commands"]
-    assert entry["status"] == "signal" and entry["signal"] == signal.SIGTERM and entry["trained"] == ["base_rl"]
-    assert (exp / "base_rl" / "s3" / "checkpoints" / "last.pt").is_file() and not (exp / "manual_cl").exists()
+    assert entry["status"] == "signal" and entry["signal"] == signal.SIGTERM
+    assert (exp / "base_rl" / "s3" / "checkpoints" / "last.pt").is_file()
     assert method_state(exp, "base_rl", [3]) == "interrupted"
+    if workers == 1:
+        assert entry["trained"] == ["base_rl"] and not (exp / "manual_cl").exists()
+    else:
+        assert entry["trained"] == ["base_rl", "manual_cl"] and entry["finished"] == []
+        assert "Traceback" not in (exp / "logs" / "base_rl.log").read_text()
+        assert "got SIGTERM; finishing iteration" in (exp / "logs" / "base_rl.log").read_text()
 
 
 @pytest.mark.parametrize("args, message", [
@@ -149,6 +159,7 @@ def test_sigterm_stops_the_experiment_at_an_iteration_boundary_with_a_checkpoint
     (["--seed-list", "1,1"], "the seeds must be distinct integers >= 0"),
     (["--preset", "huge"], "preset/huge"),
     (["--time-limit-s", "-1"], "--time-limit-s must be >= 0"),
+    (["--workers", "0"], "--workers must be >= 1"),
 ])
 def test_bad_input_exits_2_and_writes_nothing(taskset_path, tmp_path, capsys, args, message):
     exp = tmp_path / "exp"
@@ -259,3 +270,4 @@ def test_git_info_outside_a_checkout_takes_the_commit_the_copy_was_made_from(tmp
     assert git_info(tmp_path) == {"commit": None, "dirty": None}
     monkeypatch.setenv("GCL_GIT_COMMIT", "0123abcd")
     assert git_info(tmp_path) == {"commit": "0123abcd", "dirty": None}
+    assert git_info(None) == {"commit": "0123abcd", "dirty": None}  # an installed gcl, or a copy without .git

@@ -3,7 +3,7 @@
 Usage::
 
     gcl experiment paper [--seeds N | --seed-list 0,1,..] [--out DIR] [--preset P] [--methods m1,m2]
-                         [--time-limit-s T] [key=value ...]
+                         [--time-limit-s T] [--workers W] [key=value ...]
 
 The work is :func:`gcl.experiment.run_experiment`'s (the layout, ``experiment.json``, the
 protocol). Running the same command again on the same ``--out`` skips finished methods, resumes
@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="after T seconds start no method and stop the one training at its next iteration "
                         "boundary with a checkpoint (leave room for building one method's trainer and its "
                         "final test); the first unfinished method trains at least one iteration")
+    p.add_argument("--workers", type=int, default=1, metavar="W",
+                   help="methods trained at once, each in its own process sharing the device (default 1: one "
+                        "after the other in this process); their output goes to DIR/logs/<method>.log")
     p.add_argument("overrides", nargs="*", metavar="key=value",
                    help="Hydra overrides of every run (not " + ", ".join(f"{k}=" for k in RESERVED_KEYS)
                         + ": the experiment sets those)")
@@ -73,12 +76,14 @@ def main(argv: list[str]) -> int:
         raise UserError(f"experiment: --seeds must be >= 1, got {args.seeds}")
     if args.time_limit_s is not None and args.time_limit_s < 0:
         raise UserError(f"experiment: --time-limit-s must be >= 0, got {args.time_limit_s}")
+    if args.workers < 1:
+        raise UserError(f"experiment: --workers must be >= 1, got {args.workers}")
     seeds = args.seed_list if args.seed_list is not None else list(range(5 if args.seeds is None else args.seeds))
     methods = None if args.methods is None else [m.strip() for m in args.methods.split(",") if m.strip()]
     spec = make_spec(args.name, seeds, methods, args.preset, args.overrides)
     out = args.out or f"runs/{args.name}"
     entry = run_experiment(spec, out, deadline=None if args.time_limit_s is None else start + args.time_limit_s,
-                           argv=["gcl", "experiment", *argv], start=start)
+                           argv=["gcl", "experiment", *argv], start=start, workers=args.workers)
     if entry["remaining"]:
         print(f"continue with: {shlex.join(entry['argv'])}")
     else:
