@@ -40,7 +40,11 @@ def test_an_experiment_directory_is_evaluated_run_by_run_and_by_method(exp, caps
     assert [(r["group"], r["run"]) for r in out["runs"]] == [(r.split("/")[0], str(exp / r)) for r in trained]
     for row in out["runs"]:  # the same deterministic evaluation as the trainer's final test, written again
         rel = row["run"][len(str(exp)) + 1:]
-        assert row["summary"] == trained[rel] == final_test(exp / rel)
+        assert row["summary"] == final_test(exp / rel)
+        # the trainer evaluated both seeds stacked, gcl eval one run alone: the same up to float rounding
+        assert row["summary"].keys() == trained[rel].keys()
+        for key, value in trained[rel].items():
+            assert row["summary"][key] == (value if value is None else pytest.approx(value, rel=1e-6, nan_ok=True)), key
     assert list(out["groups"]) == ["base_rl", "manual_cl"]
     for method, stats in out["groups"].items():
         runs = [trained[f"{method}/s{seed}"] for seed in (0, 1)]

@@ -72,8 +72,9 @@ def test_a_seed_s_actions_do_not_depend_on_the_seeds_beside_it():
     act_alone = SeededSampler(alone, [torch.Generator().manual_seed(11)])(td.clone())
     act_both = SeededSampler(both, [torch.Generator().manual_seed(5), torch.Generator().manual_seed(11)])(
         TensorDict({k: torch.cat([td[k], td[k]]) for k in td.keys()}, [2 * N]))
-    for key in ("loc", "action", "action_log_prob"):
-        assert torch.equal(act_both[key][N:], act_alone[key]), key
+    for key in ("loc", "action", "action_log_prob"):  # bit for bit on some CPUs; oneDNN's grouped conv of two
+        # groups may round differently from its one-group conv on others (AVX2 EPYC: 1e-9 in loc)
+        torch.testing.assert_close(act_both[key][N:], act_alone[key], rtol=1e-5, atol=1e-6, msg=key)
     assert not torch.equal(act_both["action"][:N], act_alone["action"])
 
 
