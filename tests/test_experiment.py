@@ -148,6 +148,54 @@ def test_sigterm_stops_the_experiment_at_an_iteration_boundary_with_a_checkpoint
         assert "got SIGTERM; finishing iteration" in (exp / "logs" / "base_rl.log").read_text()
 
 
+def _learning_columns(metrics_csv):
+    """A metrics.csv without its timing columns (``perf/``): what a run computed."""
+    header, *rows = [line.split(",") for line in metrics_csv.read_text().splitlines()]
+    keep = [i for i, name in enumerate(header) if not name.startswith("perf/")]
+    return [[row[i] for i in keep] for row in [header, *rows]]
+
+
+def test_methods_trained_in_worker_processes_compute_what_they_compute_alone(paper_experiment, tmp_path, capsys):
+    """``--workers 2``: two methods at once, each in its own process; a first command stops at its deadline, the
+    second resumes one and starts the other beside it. Every seed's metrics (timings aside) and test result
+    are those of the same method trained in the experiment's own process (:func:`conftest.paper_experiment`)."""
+    exp = tmp_path / "exp"  # the same W&B group name as the reference's
+    argv = ["experiment", "paper", "--preset", "smoke", "--seeds", "2", "--methods", "base_rl,manual_cl",
+            "--out", str(exp), "--workers", "2", *paper_experiment.overrides]
+    assert gcl_main([*argv, "--time-limit-s", "0"]) == 0
+    assert "[1/2] base_rl: stopped with a checkpoint" in capsys.readouterr().out
+    assert not (exp / "manual_cl").exists()
+    assert gcl_main(argv) == 0
+    out = capsys.readouterr().out
+    assert "2 at once" in out and "all 2 methods finished (2 commands" in out
+    first, second = record(exp)["commands"]
+    assert first["workers"] == second["workers"] == 2 and first["status"] == "time limit"
+    assert second["resumed"] == ["base_rl"] and second["trained"] == ["manual_cl"]
+    assert sorted(second["finished"]) == ["base_rl", "manual_cl"] and second["remaining"] == []
+    for method in ("base_rl", "manual_cl"):
+        assert "Traceback" not in (exp / "logs" / f"{method}.log").read_text()
+        for seed in (0, 1):
+            ours, alone = exp / method / f"s{seed}", paper_experiment.root / method / f"s{seed}"
+            assert _learning_columns(ours / "metrics.csv") == _learning_columns(alone / "metrics.csv")
+            assert (json.loads((ours / "eval" / "test.json").read_text())["summary"]
+                    == json.loads((alone / "eval" / "test.json").read_text())["summary"])
+
+
+def test_a_method_that_fails_in_its_worker_stops_the_experiment_with_its_error(taskset_path, tmp_path, capsys):
+    exp = tmp_path / "exp"
+    argv = ["experiment", "paper", "--preset", "smoke", "--seed-list", "0", "--methods", "base_rl", "--out", str(exp),
+            *tiny(taskset_path)]
+    assert gcl_main([*argv, "--time-limit-s", "0"]) == 0  # in this process: one iteration and a checkpoint
+    argv += ["--workers", "2"]
+    checkpoint = exp / "base_rl" / "s0" / "checkpoints" / "last.pt"
+    checkpoint.write_bytes(b"not a checkpoint")
+    assert gcl_main(argv) == 2
+    message = one_error_line(capsys)
+    assert "method base_rl failed in its worker (exit status 1)" in message and "logs/base_rl.log" in message
+    assert checkpoint.read_bytes() == b"not a checkpoint"  # nothing overwritten
+    assert record(exp)["commands"][1]["status"] == "error"
+
+
 @pytest.mark.parametrize("args, message", [
     (["seed=3"], "seed= is set by the experiment itself"),
     (["trainer.time_budget_s=60"], "trainer.time_budget_s= is set by the experiment itself"),
