@@ -1025,11 +1025,15 @@ def _md_hardware(exp: Experiment, data: dict) -> list[str]:
     if not commands:
         return lines + ["No commands recorded (no `experiment.json`).", ""]
     total = sum(float(c.get("wall_s") or 0.0) for c in commands)
-    lines += [f"{len(commands)} command(s), {_num(total / 60, 1)} min of wall time in all:", ""]
-    return lines + _table(["#", "Command", "Start", "Wall time (s)", "Device"],
+    lines += [f"{len(commands)} command(s), {_num(total / 60, 1)} min of wall time in all"
+              + (" (methods that trained side by side, `--workers` > 1, shared the device, so their runs' "
+                 "wall times overlap and sum to more than the commands')"
+                 if any(int(c.get("workers") or 1) > 1 for c in commands) else "") + ":", ""]
+    return lines + _table(["#", "Command", "Start", "Wall time (s)", "Workers", "Device"],
                           [[str(i + 1), f"`{shlex.join(str(a) for a in c.get('argv') or [])}`",
-                            str(c.get("started", "-")), _num(c.get("wall_s"), 1), str(c.get("device", "-"))]
-                           for i, c in enumerate(commands)], "rllrl") + [""]
+                            str(c.get("started", "-")), _num(c.get("wall_s"), 1), str(c.get("workers") or 1),
+                            str(c.get("device", "-"))]
+                           for i, c in enumerate(commands)], "rllrrl") + [""]
 
 
 def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None], title: str) -> str:

@@ -179,6 +179,11 @@ def test_methods_trained_in_worker_processes_compute_what_they_compute_alone(pap
             assert _learning_columns(ours / "metrics.csv") == _learning_columns(alone / "metrics.csv")
             assert (json.loads((ours / "eval" / "test.json").read_text())["summary"]
                     == json.loads((alone / "eval" / "test.json").read_text())["summary"])
+    assert gcl_main(["report", str(exp), "--out", str(tmp_path / "docs")]) == 0
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert "methods that trained side by side, `--workers` > 1, shared the device" in text
+    hardware = text.split("## Hardware, commit, commands, wall time", 1)[1]
+    assert "| Workers |" in hardware and hardware.count("| 2 | cpu |") == 2
 
 
 def test_a_method_that_fails_in_its_worker_stops_the_experiment_with_its_error(taskset_path, tmp_path, capsys):

@@ -78,7 +78,7 @@ def test_report_of_the_paper_experiment_writes_every_table_and_figure(experiment
     assert sorted(methods) == sorted(METHODS) and data["methods"] == methods
     assert data["provenance"]["commits"] == ([record["git"]["commit"]] if record["git"]["commit"] else [])
     assert table(text, "Hardware, commit, commands, wall time") == [
-        [str(i), f"`{shlex.join(c['argv'])}`", c["started"], f"{c['wall_s']:.1f}", "cpu"]
+        [str(i), f"`{shlex.join(c['argv'])}`", c["started"], f"{c['wall_s']:.1f}", "1", "cpu"]
         for i, c in enumerate(record["commands"], 1)]
 
     def test_values(method, metric):
@@ -233,7 +233,8 @@ def test_unfinished_and_missing_runs_are_reported(paper_experiment, tmp_path):
     assert {(r["better"], r["worse"]) for r in not_measured} == {("gcl", "manual_cl")} and len(not_measured) == 3
     assert text.count("- **not measured**: GCL > Manual CL") == 3
     commands = table(text, "Hardware, commit, commands, wall time")
-    assert commands == [["1", "`gcl experiment paper --seeds 3`", "2026-01-02T03:04:05", "12.5", "cpu"]]
+    assert commands == [["1", "`gcl experiment paper --seeds 3`", "2026-01-02T03:04:05", "12.5", "1", "cpu"]]
+    assert "side by side" not in text  # one method at a time: no note on overlapping wall times
     assert "Preset `smoke`, overrides: `env.num_envs=2`." in text
 
 
