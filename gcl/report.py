@@ -27,7 +27,8 @@ as it is (``--out docs`` gives ``docs/results.md`` and ``docs/results/*.png``). 
   the generator's fill probability (BARN's difficulty).
 * The speed of learning (student env-steps to a common level of validation success), the
   per-difficulty table, the protocol's facts (student and antagonist env-steps per method, config
-  keys that differ between methods) and the hardware, commit, commands and wall times.
+  keys that differ between methods, whether Base RL's validation success had levelled off by the
+  end of the budget: :data:`PLATEAU_RISE`) and the hardware, commit, commands and wall times.
 
 Every error about the directory's contents is a :class:`~gcl.errors.UserError` naming the file.
 """
@@ -119,6 +120,8 @@ CEILING_SUCCESS = 90.0
 LEARNING_SPEED_FRACTION = 0.8
 #: the curriculum curves are a trailing mean over this fraction of each run's iterations
 SMOOTH_FRACTION = 0.02
+#: Base RL's validation success has levelled off when it rose at most this many points over the last quarter
+PLATEAU_RISE = 5.0
 #: the column of cumulative student env-steps (x of the curves; the trainer logs it every iteration)
 STUDENT_STEPS = "perf/student_env_steps"
 #: the percentages of training of the task snapshots (media/tasks_<pct>.npz)
@@ -891,6 +894,18 @@ def _md_protocol(exp: Experiment, data: dict) -> list[str]:
     if info.get("preset") is not None or info.get("overrides"):
         lines += ["", f"Preset `{info.get('preset')}`, overrides: "
                   + (", ".join(f"`{o}`" for o in info.get("overrides") or []) or "none") + "."]
+    plateau = data.get("plateau")
+    if plateau is None:
+        lines += ["", "Whether the budget reached Base RL's plateau is not measured (no Base RL validation curve)."]
+    else:
+        at = plateau["at"]
+        lines += ["", f"Budget against Base RL's plateau: its mean validation success at 50, 75 and 100% of the "
+                  f"budget was {_num(at[50], 1)}%, {_num(at[75], 1)}%, {_num(at[100], 1)}%; it rose "
+                  f"{_num(plateau['rise'], 1)} points over the last quarter, so "
+                  + ("it had **levelled off** (a rise of at most "
+                     f"{_num(plateau['threshold'], 0)} points)." if plateau["levelled"] else
+                     f"it was **still rising** (more than {_num(plateau['threshold'], 0)} points): the budget is "
+                     "short of Base RL's plateau, and the comparison is one of early learning.")]
     return lines + [""]
 
 
@@ -1067,9 +1082,21 @@ def ceiling_note(exp: Experiment, data: dict, threshold: float = CEILING_SUCCESS
     return text
 
 
+def plateau_check(data: dict, method: str = "base_rl", rise: float = PLATEAU_RISE) -> dict | None:
+    """Whether the budget reached ``method``'s plateau: its mean validation success at 50, 75 and 100% of
+    the budget (``learning_speed``'s ``at``), the rise over the last quarter, and ``levelled``
+    (``rise <= PLATEAU_RISE`` points). ``None`` without its validation curve."""
+    speed = data["learning_speed"]["methods"].get(method)
+    if speed is None or not all(math.isfinite(speed["at"].get(p, math.nan)) for p in (50, 75, 100)):
+        return None
+    at = {p: speed["at"][p] for p in (50, 75, 100)}
+    last = at[100] - at[75]
+    return {"method": method, "at": at, "rise": last, "threshold": rise, "levelled": bool(last <= rise)}
+
+
 def compute_report(exp: Experiment) -> dict:
     """Every number of the report: ``table_ii``, ``table_iii``, ``claims``, ``by_difficulty``,
-    ``learning_speed``, ``budget``, ``config_differences``, ``provenance``, ``ceiling``."""
+    ``learning_speed``, ``budget``, ``config_differences``, ``provenance``, ``ceiling``, ``plateau``."""
     data = {
         "table_ii": table_ii(exp), "table_iii": table_iii(exp),
         "claims": [check_claim(exp, c) for c in PAPER_CLAIMS],
@@ -1077,6 +1104,7 @@ def compute_report(exp: Experiment) -> dict:
         "budget": budget(exp), "config_differences": config_differences(exp), "provenance": provenance(exp),
     }
     data["ceiling"] = ceiling_note(exp, data)
+    data["plateau"] = plateau_check(data)
     return data
 
 

@@ -73,6 +73,11 @@ def test_report_of_the_paper_experiment_writes_every_table_and_figure(experiment
                     "Hardware, commit, commands, wall time"):
         assert f"\n## {heading}\n" in text, heading
     assert "**Missing:**" not in text and "no data for this figure" not in text
+    plateau, at = data["plateau"], data["learning_speed"]["methods"]["base_rl"]["at"]
+    assert plateau["at"] == {str(p): at[str(p)] for p in (50, 75, 100)}
+    assert plateau["rise"] == pytest.approx(at["100"] - at["75"]) and plateau["levelled"] == (plateau["rise"] <= 5.0)
+    assert "Budget against Base RL's plateau: its mean validation success at 50, 75 and 100% of the budget" in text
+    assert ("**levelled off**" if plateau["levelled"] else "**still rising**") in text
     record = json.loads((experiment / "experiment.json").read_text())
     methods = record["methods"]
     assert sorted(methods) == sorted(METHODS) and data["methods"] == methods
@@ -271,3 +276,16 @@ def test_bad_experiment_directories_give_one_error_line(experiment, tmp_path, ca
     assert not (bad / "report").exists()  # nothing written on bad input
     with pytest.raises(UserError, match="--name must be a plain file name"):
         write_report(experiment, tmp_path / "out", name="a/b")
+
+
+def test_the_plateau_check_says_whether_base_rl_was_still_rising():
+    from gcl.report import plateau_check
+
+    def data(a50, a75, a100):
+        return {"learning_speed": {"methods": {"base_rl": {"at": {25: 10.0, 50: a50, 75: a75, 100: a100}}}}}
+
+    assert plateau_check(data(70.0, 80.0, 84.0)) == {"method": "base_rl", "at": {50: 70.0, 75: 80.0, 100: 84.0},
+                                                     "rise": 4.0, "threshold": 5.0, "levelled": True}
+    assert plateau_check(data(40.0, 60.0, 75.0))["levelled"] is False
+    assert plateau_check(data(40.0, float("nan"), 75.0)) is None  # no validation point in the last quarter
+    assert plateau_check({"learning_speed": {"methods": {}}}) is None  # no Base RL run
