@@ -279,6 +279,20 @@ def check_protocol(spec: ExperimentSpec, group: str) -> dict[str, Any]:
             "student_env_steps": tcfg.iterations * first.env.num_envs * tcfg.frames_per_env}
 
 
+def launch_order(spec: ExperimentSpec, group: str, workers: int) -> list[str]:
+    """The order methods start in: ``spec.methods``'s; with ``workers`` > 1 the methods with an antagonist
+    first (they train two agents, about twice the GPU work), so the cheaper ones fill the last workers'
+    time instead of one expensive method training alone at the end. What each method computes does not
+    depend on it."""
+    if workers == 1:
+        return list(spec.methods)
+    from gcl.config import compose, validate
+
+    costly = {m: validate(compose([*spec.method_overrides(m, group), f"seed={spec.seeds[0]}"])).method.antagonist
+              for m in spec.methods}
+    return sorted(spec.methods, key=lambda m: not costly[m])
+
+
 # ---------------------------------------------------------------- the training
 def _deadline_passed(deadline: float | None) -> bool:
     return deadline is not None and time.monotonic() >= deadline
@@ -421,7 +435,8 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
         workers: methods trained at once. 1: one after the other, in this process. More: each
             method in a spawned worker process (output in ``EXP/logs/<method>.log``), up to
             ``workers`` of them sharing the GPU, so one method's host work (its curriculum,
-            evaluations, compilation) overlaps another's GPU work. A method's arithmetic is the
+            evaluations, compilation) overlaps another's GPU work; the methods with an antagonist
+            start first (:func:`launch_order`). A method's arithmetic is the
             same either way; only the ``perf/`` timings of its ``metrics.csv`` tell them apart.
         echo: where the progress lines go.
     """
@@ -485,7 +500,7 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
          + (f", {workers} at once" if workers > 1 else "") + ")")
     status = "done"
     try:
-        for method in spec.methods:
+        for method in launch_order(spec, group, workers):
             state = method_state(exp_dir, method, spec.seeds)
             if state == "finished":
                 entry["skipped"].append(method)

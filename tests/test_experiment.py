@@ -17,7 +17,8 @@ import pytest
 from omegaconf import OmegaConf
 
 from gcl.cli import main as gcl_main
-from gcl.experiment import METHODS, aggregate, experiment_runs, make_spec, method_state, run_experiment
+from gcl.experiment import (METHODS, aggregate, experiment_runs, launch_order, make_spec, method_state,
+                            run_experiment)
 
 from test_cli_train import one_error_line
 
@@ -184,6 +185,13 @@ def test_methods_trained_in_worker_processes_compute_what_they_compute_alone(pap
     assert "methods that trained side by side, `--workers` > 1, shared the device" in text
     hardware = text.split("## Hardware, commit, commands, wall time", 1)[1]
     assert "| Workers |" in hardware and hardware.count("| 2 | cpu |") == 2
+
+
+def test_with_workers_the_methods_with_an_antagonist_start_first(taskset_path):
+    spec = make_spec("paper", [0], None, "smoke", tiny(taskset_path))
+    assert launch_order(spec, "exp", 1) == list(METHODS)
+    assert launch_order(spec, "exp", 2) == ["gcl", "clutr", "gcl_wo_real", "gcl_wo_task", "gcl_wo_perf",
+                                            "base_rl", "manual_cl"]
 
 
 def test_a_method_that_fails_in_its_worker_stops_the_experiment_with_its_error(taskset_path, tmp_path, capsys):
