@@ -258,15 +258,21 @@ def device_name() -> str:
 
 
 # ------------------------------------------------------------------ the protocol
-def check_protocol(spec: ExperimentSpec, group: str) -> dict[str, Any]:
-    """Compose and validate every method's config (a bad override raises here, before anything is
-    written) and check that they differ in their ``method`` block only. Returns the protocol entry
-    of ``experiment.json``."""
-    from gcl.config import compose, to_dict, validate
+def method_configs(spec: ExperimentSpec, group: str) -> dict[str, Any]:
+    """Every method's composed and validated config (its first seed's; a bad override raises here, before
+    anything is written), by method in ``spec.methods``'s order."""
+    from gcl.config import compose, validate
+
+    return {m: validate(compose([*spec.method_overrides(m, group), f"seed={spec.seeds[0]}"])) for m in spec.methods}
+
+
+def check_protocol(configs: Mapping[str, Any]) -> dict[str, Any]:
+    """Check that the methods' configs (:func:`method_configs`) differ in their ``method`` block only.
+    Returns the protocol entry of ``experiment.json``."""
+    from gcl.config import to_dict
 
     common, first = None, None
-    for method in spec.methods:
-        cfg = validate(compose([*spec.method_overrides(method, group), f"seed={spec.seeds[0]}"]))
+    for method, cfg in configs.items():
         rest = {k: v for k, v in to_dict(cfg).items() if k != "method"}
         if common is None:
             common, first = rest, cfg
@@ -279,18 +285,14 @@ def check_protocol(spec: ExperimentSpec, group: str) -> dict[str, Any]:
             "student_env_steps": tcfg.iterations * first.env.num_envs * tcfg.frames_per_env}
 
 
-def launch_order(spec: ExperimentSpec, group: str, workers: int) -> list[str]:
-    """The order methods start in: ``spec.methods``'s; with ``workers`` > 1 the methods with an antagonist
-    first (they train two agents, about twice the GPU work), so the cheaper ones fill the last workers'
-    time instead of one expensive method training alone at the end. What each method computes does not
-    depend on it."""
+def launch_order(configs: Mapping[str, Any], workers: int) -> list[str]:
+    """The order methods start in: that of ``configs`` (:func:`method_configs`); with ``workers`` > 1 the
+    methods with an antagonist first (they train two agents, about twice the GPU work), so the cheaper
+    ones fill the last workers' time instead of one expensive method training alone at the end. What
+    each method computes does not depend on it."""
     if workers == 1:
-        return list(spec.methods)
-    from gcl.config import compose, validate
-
-    costly = {m: validate(compose([*spec.method_overrides(m, group), f"seed={spec.seeds[0]}"])).method.antagonist
-              for m in spec.methods}
-    return sorted(spec.methods, key=lambda m: not costly[m])
+        return list(configs)
+    return sorted(configs, key=lambda m: not configs[m].method.antagonist)
 
 
 # ---------------------------------------------------------------- the training
@@ -334,15 +336,13 @@ def _worker_main(method_dir: str, overrides: list[str], seeds: list[int], deadli
 
     It exits 0 when the method finished or stopped at ``deadline``, ``128 + signal`` when a signal
     stopped it (its checkpoint is saved), 1 on an error (the traceback ends the log). It dies with
-    the experiment's process (``PR_SET_PDEATHSIG``: SIGTERM, which checkpoints at the next iteration
-    boundary).
+    the experiment's process on Linux (``PR_SET_PDEATHSIG``: SIGTERM, which checkpoints at the next
+    iteration boundary).
     """
-    import ctypes
+    if sys.platform.startswith("linux"):  # elsewhere an orphaned worker trains on until its deadline
+        import ctypes
 
-    try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
     os.setpgrp()  # a terminal's Ctrl-C reaches the experiment's process, which passes it on once
     early: list[int] = []  # a signal while the trainer is being built (its own handlers take over in train)
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -446,7 +446,8 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
     clock = time.monotonic() if start is None else start
     started = (_dt.datetime.now() - _dt.timedelta(seconds=time.monotonic() - clock)).isoformat(timespec="seconds")
     group = exp_dir.resolve().name
-    protocol = check_protocol(spec, group)
+    configs = method_configs(spec, group)
+    protocol = check_protocol(configs)
     record = _open_experiment(spec, exp_dir, protocol)
     entry: dict[str, Any] = {
         "argv": list(sys.argv if argv is None else argv), "started": started, "wall_s": 0.0,
@@ -500,7 +501,7 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
          + (f", {workers} at once" if workers > 1 else "") + ")")
     status = "done"
     try:
-        for method in launch_order(spec, group, workers):
+        for method in launch_order(configs, workers):
             state = method_state(exp_dir, method, spec.seeds)
             if state == "finished":
                 entry["skipped"].append(method)

@@ -17,8 +17,8 @@ import pytest
 from omegaconf import OmegaConf
 
 from gcl.cli import main as gcl_main
-from gcl.experiment import (METHODS, aggregate, experiment_runs, launch_order, make_spec, method_state,
-                            run_experiment)
+from gcl.experiment import (METHODS, aggregate, experiment_runs, launch_order, make_spec, method_configs,
+                            method_state, run_experiment)
 
 from test_cli_train import one_error_line
 
@@ -189,8 +189,9 @@ def test_methods_trained_in_worker_processes_compute_what_they_compute_alone(pap
 
 def test_with_workers_the_methods_with_an_antagonist_start_first(taskset_path):
     spec = make_spec("paper", [0], None, "smoke", tiny(taskset_path))
-    assert launch_order(spec, "exp", 1) == list(METHODS)
-    assert launch_order(spec, "exp", 2) == ["gcl", "clutr", "gcl_wo_real", "gcl_wo_task", "gcl_wo_perf",
+    configs = method_configs(spec, "exp")
+    assert launch_order(configs, 1) == list(METHODS)
+    assert launch_order(configs, 2) == ["gcl", "clutr", "gcl_wo_real", "gcl_wo_task", "gcl_wo_perf",
                                             "base_rl", "manual_cl"]
 
 

@@ -12,8 +12,8 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from gcl.models import (ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SeedWindowConv1d, SquashedNormal,
-                        make_agent_modules)
+from gcl.models import (CONV_IMPLS, ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SeedWindowConv1d,
+                        SquashedNormal, make_agent_modules)
 
 from test_ppo import N, Specs, observations
 
@@ -55,8 +55,9 @@ def test_squashed_normal_is_torchrl_s_tanh_normal():
     assert ((sample >= LOW) & (sample <= HIGH)).all()
 
 
-def test_a_seed_s_actions_do_not_depend_on_the_seeds_beside_it():
-    small = ModelConfig(conv_channels=(4,), hidden=(16,))
+@pytest.mark.parametrize("conv_impl", CONV_IMPLS)
+def test_a_seed_s_actions_do_not_depend_on_the_seeds_beside_it(conv_impl):
+    small = ModelConfig(conv_channels=(4,), hidden=(16,), conv_impl=conv_impl)
 
     def init(seed):
         @contextlib.contextmanager
@@ -72,9 +73,12 @@ def test_a_seed_s_actions_do_not_depend_on_the_seeds_beside_it():
     act_alone = SeededSampler(alone, [torch.Generator().manual_seed(11)])(td.clone())
     act_both = SeededSampler(both, [torch.Generator().manual_seed(5), torch.Generator().manual_seed(11)])(
         TensorDict({k: torch.cat([td[k], td[k]]) for k in td.keys()}, [2 * N]))
-    for key in ("loc", "action", "action_log_prob"):  # bit for bit on some CPUs; oneDNN's grouped conv of two
-        # groups may round differently from its one-group conv on others (AVX2 EPYC: 1e-9 in loc)
-        torch.testing.assert_close(act_both[key][N:], act_alone[key], rtol=1e-5, atol=1e-6, msg=key)
+    for key in ("loc", "action", "action_log_prob"):
+        if conv_impl == "windows":  # batched matmuls: bit for bit
+            assert torch.equal(act_both[key][N:], act_alone[key]), key
+        else:  # oneDNN's grouped conv of two groups rounds differently from one group on some CPUs
+            # (AVX2 EPYC: 7e-10 in loc), bit for bit on others
+            torch.testing.assert_close(act_both[key][N:], act_alone[key], rtol=1e-5, atol=1e-6, msg=key)
     assert not torch.equal(act_both["action"][:N], act_alone["action"])
 
 
