@@ -90,10 +90,11 @@ def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path, taskset_path):
 
 @pytest.mark.slow
 def test_smoke_preset_learns_and_beats_a_random_policy(tmp_path, capsys):
-    """``preset=smoke`` (default task set, final test evaluation on its 90 test maps) at half its iterations
-    already beats a random policy; the full run's wall time and figures are in docs/training.md."""
-    assert gcl_main(["train", "preset=smoke", "trainer.iterations=30", f"run_dir={tmp_path / 'run'}",
-                     "trainer.progress_bar=false"]) == 0
+    """``preset=smoke`` (default task set, final test evaluation on its 90 test maps) at a third of its
+    iterations already beats a random policy; the full run's wall time and figures are in docs/training.md.
+    One torch thread: the suite's two workers share the two cores (the preset's 2 threads each oversubscribe them)."""
+    assert gcl_main(["train", "preset=smoke", "trainer.iterations=20", "trainer.torch_threads=1",
+                     f"run_dir={tmp_path / 'run'}", "trainer.progress_bar=false"]) == 0
     capsys.readouterr()
     trained = json.loads((tmp_path / "run" / "eval" / "test.json").read_text())["summary"]
     assert gcl_main(["eval", str(tmp_path / "run"), "--policy", "random", "--json"]) == 0
