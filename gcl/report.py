@@ -1082,16 +1082,16 @@ def ceiling_note(exp: Experiment, data: dict, threshold: float = CEILING_SUCCESS
     return text
 
 
-def plateau_check(data: dict, method: str = "base_rl", rise: float = PLATEAU_RISE) -> dict | None:
+def plateau_check(data: dict, method: str = "base_rl", threshold: float = PLATEAU_RISE) -> dict | None:
     """Whether the budget reached ``method``'s plateau: its mean validation success at 50, 75 and 100% of
-    the budget (``learning_speed``'s ``at``), the rise over the last quarter, and ``levelled``
-    (``rise <= PLATEAU_RISE`` points). ``None`` without its validation curve."""
+    the budget (``learning_speed``'s ``at``), the ``rise`` over the last quarter (points), and ``levelled``
+    (``rise <= threshold``). ``None`` without its validation curve."""
     speed = data["learning_speed"]["methods"].get(method)
     if speed is None or not all(math.isfinite(speed["at"].get(p, math.nan)) for p in (50, 75, 100)):
         return None
     at = {p: speed["at"][p] for p in (50, 75, 100)}
-    last = at[100] - at[75]
-    return {"method": method, "at": at, "rise": last, "threshold": rise, "levelled": bool(last <= rise)}
+    rise = at[100] - at[75]
+    return {"method": method, "at": at, "rise": rise, "threshold": threshold, "levelled": bool(rise <= threshold)}
 
 
 def compute_report(exp: Experiment) -> dict:
