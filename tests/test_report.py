@@ -278,6 +278,14 @@ def test_bad_experiment_directories_give_one_error_line(experiment, tmp_path, ca
         write_report(experiment, tmp_path / "out", name="a/b")
 
 
+def test_the_report_takes_a_name_and_a_title(experiment, tmp_path, capsys):
+    title = "GCL on BARN at CPU smoke scale"
+    assert gcl_main(["report", str(experiment), "--out", str(tmp_path), "--name", "cpu", "--title", title]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cpu", "cpu.json", "cpu.md"]
+    text = (tmp_path / "cpu.md").read_text()
+    assert text.splitlines()[0] == f"# {title}" and "](cpu/learning_curves.png)" in text
+
+
 def test_the_plateau_check_says_whether_base_rl_was_still_rising():
     from gcl.report import plateau_check
 

@@ -1,12 +1,13 @@
 """``gcl report``: the tables, figures and markdown report of a paper experiment.
 
-    gcl report EXPERIMENT_DIR [--out DIR] [--name NAME]
+    gcl report EXPERIMENT_DIR [--out DIR] [--name NAME] [--title TITLE]
 
 ``EXPERIMENT_DIR`` is what ``gcl experiment paper`` writes: ``<method>/s<seed>/`` run
 directories and ``experiment.json``. The report is ``DIR/NAME.md`` with its figures in
 ``DIR/NAME/*.png`` (linked by relative paths) and every number in ``DIR/NAME.json``; the
 defaults are ``EXPERIMENT_DIR/report`` and ``results``, so ``--out docs`` writes
-``docs/results.md`` and ``docs/results/*.png``. What it holds: :mod:`gcl.report`.
+``docs/results.md`` and ``docs/results/*.png``. ``--title`` is the markdown's heading (say what the
+experiment is when it is not the paper's full-budget run). What it holds: :mod:`gcl.report`.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default=None, help="where the report goes (default EXPERIMENT_DIR/report)")
     p.add_argument("--name", default="results",
                    help="the report's file name: DIR/NAME.md, DIR/NAME.json, figures in DIR/NAME/ (default results)")
+    p.add_argument("--title", default=None,
+                   help="the markdown's heading (default: \"GCL on BARN: the paper's experiment reproduced\")")
     return p
 
 
@@ -43,7 +46,7 @@ def main(argv: list[str]) -> int:
     from gcl.report import load_experiment, write_report
 
     exp = load_experiment(args.experiment)
-    md = write_report(exp, args.out, args.name)
+    md = write_report(exp, args.out, args.name, **({"title": args.title} if args.title else {}))
     missing = exp.missing_methods
     print(f"report: {md} ({len(exp.all_runs())} runs of {len(exp.runs)} methods"
           + (f"; not run: {', '.join(missing)}" if missing else "") + ")")
