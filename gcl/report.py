@@ -512,7 +512,9 @@ def learning_speed(exp: Experiment, fraction: float = LEARNING_SPEED_FRACTION) -
 
 def budget(exp: Experiment) -> dict[str, dict]:
     """method -> ``student`` / ``antagonist`` env-steps (:class:`Stat` of each run's total), ``wall_s``
-    (training wall time per run, ``perf/wall_time_s``), ``iterations``; over :meth:`Experiment.reported`."""
+    (training wall time per run, ``perf/wall_time_s``), ``iterations``; over :meth:`Experiment.reported`.
+    ``method_wall_s`` is the method's training wall time: the longest of its runs when its seeds trained
+    as one batch (``<method>/seeds.json``: each seed logs the batch's time), else their sum."""
     out = {}
     for m in exp.methods:
         runs = exp.reported(m)
@@ -521,8 +523,11 @@ def budget(exp: Experiment) -> dict[str, dict]:
         last = lambda r, arr: float(arr[-1]) if len(arr) else math.nan
         student = [last(r, r.student_steps) for r in runs]
         frames = [last(r, r.metrics.get("frames", np.zeros(0))) for r in runs]
+        walls = _finite(r.final("perf/wall_time_s") for r in runs)
+        batched = (exp.root / m / "seeds.json").is_file()
         out[m] = {"student": seed_stat(student), "antagonist": seed_stat(np.subtract(frames, student)),
-                  "wall_s": seed_stat(r.final("perf/wall_time_s") for r in runs),
+                  "wall_s": seed_stat(walls),
+                  "method_wall_s": float(walls.max() if batched else walls.sum()) if len(walls) else math.nan,
                   "iterations": seed_stat(last(r, r.metrics.get("iteration", np.zeros(0))) for r in runs)}
     return out
 
@@ -1028,14 +1033,15 @@ def _md_hardware(exp: Experiment, data: dict) -> list[str]:
     prov, runs = data["provenance"], exp.all_runs()
     libraries = ", ".join(f"{k} {', '.join(map(str, _unique(r.meta.get(k) for r in runs)))}"
                           for k in ("gcl", "python", "torch", "torchrl", "tensordict") if any(r.meta.get(k) for r in runs))
-    total_train = sum(b["wall_s"].mean * b["wall_s"].n for b in data["budget"].values() if b["wall_s"].n)
+    total_train = sum(b["method_wall_s"] for b in data["budget"].values() if math.isfinite(b["method_wall_s"]))
     lines = ["## Hardware, commit, commands, wall time", "",
              f"- Devices: {', '.join(map(str, prov['devices'])) or 'not recorded'}",
              f"- Hosts: {', '.join(map(str, prov['hosts'])) or 'not recorded'}",
              f"- Commit: {', '.join(prov['commits']) or 'not recorded'}"
              + (" (some runs from a dirty working tree)" if prov["dirty"] else ""),
              f"- Libraries: {libraries or 'not recorded'}",
-             f"- Training wall time summed over runs (`perf/wall_time_s`): {_num(total_train / 60, 1)} min", ""]
+             f"- Training wall time summed over methods (`perf/wall_time_s`; the seeds of a method that trained "
+             f"as one batch count once): {_num(total_train / 60, 1)} min", ""]
     commands = [c for c in exp.info.get("commands") or [] if isinstance(c, dict)]
     if not commands:
         return lines + ["No commands recorded (no `experiment.json`).", ""]

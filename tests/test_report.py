@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import csv
 import io
 import json
 import math
@@ -85,6 +86,15 @@ def test_report_of_the_paper_experiment_writes_every_table_and_figure(experiment
     assert table(text, "Hardware, commit, commands, wall time") == [
         [str(i), f"`{shlex.join(c['argv'])}`", c["started"], f"{c['wall_s']:.1f}", "1", "cpu"]
         for i, c in enumerate(record["commands"], 1)]
+    # a method's seeds trained as one batch, each logging the batch's wall time: the method counts it once
+    def wall_s(method, seed):
+        with open(experiment / method / f"s{seed}" / "metrics.csv", newline="") as f:
+            return [float(row["perf/wall_time_s"]) for row in csv.DictReader(f) if row["perf/wall_time_s"]][-1]
+
+    walls = {m: [wall_s(m, s) for s in SEEDS] for m in methods}
+    assert all(data["budget"][m]["method_wall_s"] == pytest.approx(max(w)) for m, w in walls.items())
+    total = sum(max(w) for w in walls.values()) / 60
+    assert f"the seeds of a method that trained as one batch count once): {total:.1f} min" in text
 
     def test_values(method, metric):
         return [json.loads((experiment / method / f"s{s}" / "eval" / "test.json").read_text())["summary"][metric]
