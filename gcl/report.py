@@ -124,6 +124,8 @@ SMOOTH_FRACTION = 0.02
 PLATEAU_RISE = 5.0
 #: the column of cumulative student env-steps (x of the curves; the trainer logs it every iteration)
 STUDENT_STEPS = "perf/student_env_steps"
+#: the report's heading unless ``gcl report --title`` gives another
+REPORT_TITLE = "GCL on BARN: the paper's experiment reproduced"
 #: the percentages of training of the task snapshots (media/tasks_<pct>.npz)
 SNAPSHOT_PERCENTS = tuple(int(round(100 * f)) for f in SNAPSHOT_FRACTIONS)
 #: most tasks per snapshot drawn in the environment figure
@@ -1129,7 +1131,7 @@ def _jsonable(obj):
 
 
 def write_report(experiment: str | Path | Experiment, out: str | Path | None = None, name: str = "results",
-                 title: str = "GCL on BARN: the paper's experiment reproduced") -> Path:
+                 title: str | None = None) -> Path:
     """Write the report of an experiment directory; returns the markdown's path.
 
     Args:
@@ -1137,9 +1139,10 @@ def write_report(experiment: str | Path | Experiment, out: str | Path | None = N
         out: the folder the report goes to (created), default ``<experiment>/report``.
         name: ``<out>/<name>.md``, ``<out>/<name>.json`` and the figures ``<out>/<name>/{curriculum,
             learning_curves,environments,difficulty}.png``, linked as ``<name>/<figure>.png``.
-        title: the markdown's heading.
+        title: the markdown's heading (default :data:`REPORT_TITLE`).
     """
     exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
+    title = title or REPORT_TITLE
     if not name or "/" in name or name in (".", ".."):
         raise UserError(f"report: --name must be a plain file name, got {name!r}")
     out = Path(out) if out is not None else exp.root / "report"

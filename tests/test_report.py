@@ -16,10 +16,10 @@ import pytest
 
 from gcl.cli import main as gcl_main
 from gcl.errors import UserError
-from gcl.report import (ABLATIONS, METHODS, PAPER_ABLATION_SUCCESS, PAPER_CLAIMS, PAPER_TABLE_II, TABLE_II_METRICS,
-                        BootstrapConfig, Claim, bootstrap_difference_interval, bootstrap_mean_interval, ceiling_note,
-                        check_claim, compute_report, draw_environments, load_experiment, load_seed_run,
-                        relative_gain, seed_band, write_report)
+from gcl.report import (ABLATIONS, METHODS, PAPER_ABLATION_SUCCESS, PAPER_CLAIMS, PAPER_TABLE_II, REPORT_TITLE,
+                        TABLE_II_METRICS, BootstrapConfig, Claim, bootstrap_difference_interval,
+                        bootstrap_mean_interval, ceiling_note, check_claim, compute_report, draw_environments,
+                        load_experiment, load_seed_run, relative_gain, seed_band, write_report)
 from test_cli_train import one_error_line
 
 SEEDS = (0, 1)
@@ -288,7 +288,8 @@ def test_bad_experiment_directories_give_one_error_line(experiment, tmp_path, ca
         write_report(experiment, tmp_path / "out", name="a/b")
 
 
-def test_the_report_takes_a_name_and_a_title(experiment, tmp_path, capsys):
+def test_the_report_takes_a_name_and_a_title(experiment, report, tmp_path):
+    assert report[1].splitlines()[0] == f"# {REPORT_TITLE}"  # the default heading
     title = "GCL on BARN at CPU smoke scale"
     assert gcl_main(["report", str(experiment), "--out", str(tmp_path), "--name", "cpu", "--title", title]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cpu", "cpu.json", "cpu.md"]

@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", default="results",
                    help="the report's file name: DIR/NAME.md, DIR/NAME.json, figures in DIR/NAME/ (default results)")
     p.add_argument("--title", default=None,
-                   help="the markdown's heading (default: \"GCL on BARN: the paper's experiment reproduced\")")
+                   help="the markdown's heading (default: the paper experiment's, gcl.report.REPORT_TITLE)")
     return p
 
 
@@ -46,7 +46,7 @@ def main(argv: list[str]) -> int:
     from gcl.report import load_experiment, write_report
 
     exp = load_experiment(args.experiment)
-    md = write_report(exp, args.out, args.name, **({"title": args.title} if args.title else {}))
+    md = write_report(exp, args.out, args.name, args.title)
     missing = exp.missing_methods
     print(f"report: {md} ({len(exp.all_runs())} runs of {len(exp.runs)} methods"
           + (f"; not run: {', '.join(missing)}" if missing else "") + ")")
