@@ -41,8 +41,9 @@ class BarnSpecs:
 
     def __init__(self, n: int, device: torch.device):
         self.action_spec = Bounded(LOW.expand(n, 2), HIGH.expand(n, 2), shape=(n, 2), device=device)
-        self.observation_spec = Composite(lidar=Unbounded(shape=(n, NUM_BEAMS)), goal=Unbounded(shape=(n, 2)),
-                                          velocity=Unbounded(shape=(n, 2)), shape=(n,), device=device)
+        self.observation_spec = Composite(lidar=Unbounded(shape=(n, NUM_BEAMS), device=device),
+                                          goal=Unbounded(shape=(n, 2), device=device),
+                                          velocity=Unbounded(shape=(n, 2), device=device), shape=(n,), device=device)
 
 
 def random_batch(actor, n: int, steps: int, device: torch.device, gen: torch.Generator) -> TensorDict:
