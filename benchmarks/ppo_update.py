@@ -40,10 +40,12 @@ class BarnSpecs:
     """The BARN env's spec layout for ``n`` envs, without a simulator."""
 
     def __init__(self, n: int, device: torch.device):
+        def real(*shape):  # every leaf on the Composite's device (CUDA refuses a CPU leaf there)
+            return Unbounded(shape=(n, *shape), device=device)
+
         self.action_spec = Bounded(LOW.expand(n, 2), HIGH.expand(n, 2), shape=(n, 2), device=device)
-        self.observation_spec = Composite(lidar=Unbounded(shape=(n, NUM_BEAMS), device=device),
-                                          goal=Unbounded(shape=(n, 2), device=device),
-                                          velocity=Unbounded(shape=(n, 2), device=device), shape=(n,), device=device)
+        self.observation_spec = Composite(lidar=real(NUM_BEAMS), goal=real(2), velocity=real(2), shape=(n,),
+                                          device=device)
 
 
 def random_batch(actor, n: int, steps: int, device: torch.device, gen: torch.Generator) -> TensorDict:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib.util
 import io
 import shutil
 from pathlib import Path
@@ -20,6 +21,23 @@ except ImportError:
 
 from barn_nav.maps.generator import generate_taskset
 from barn_nav.maps.paths import shortest_paths
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    """``load_script("benchmarks/x.py")``: a script outside the package (``benchmarks/``, ``examples/``
+    are not packages) imported as a module, from its path relative to the repository root."""
+
+    def load(relative_path: str):
+        path = REPO_ROOT / relative_path
+        spec = importlib.util.spec_from_file_location(path.stem, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
 
 
 @pytest.fixture(scope="session")

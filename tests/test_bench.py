@@ -127,28 +127,18 @@ def test_bench_sim_settings_reach_the_env_and_bad_ones_are_refused(capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
 
 
-def _ppo_update_script():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "ppo_update.py"
-    spec = importlib.util.spec_from_file_location("ppo_update_benchmark", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_ppo_update_benchmark_builds_its_specs_on_the_device_it_times():
+def test_ppo_update_benchmark_builds_its_specs_on_the_device_it_times(load_script):
     # every leaf of the observation spec on the device asked for (CUDA refused a CPU leaf in a
     # device Composite); "meta" stands for a device that is not the CPU
-    specs = _ppo_update_script().BarnSpecs(3, torch.device("meta"))
+    specs = load_script("benchmarks/ppo_update.py").BarnSpecs(3, torch.device("meta"))
     assert {leaf.device.type for leaf in specs.observation_spec.values()} == {"meta"}
     assert specs.action_spec.device.type == "meta" and specs.observation_spec.shape == (3,)
 
 
-def test_ppo_update_benchmark_times_a_real_update_per_seed_count(capsys):
-    assert _ppo_update_script().main(["--seeds", "1", "2", "--envs", "4", "--steps", "4", "--minibatch", "8",
-                                      "--epochs", "1", "--reps", "1", "--device", "cpu", "--json"]) == 0
+def test_ppo_update_benchmark_times_a_real_update_per_seed_count(capsys, load_script):
+    script = load_script("benchmarks/ppo_update.py")
+    assert script.main(["--seeds", "1", "2", "--envs", "4", "--steps", "4", "--minibatch", "8", "--epochs", "1",
+                        "--reps", "1", "--device", "cpu", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)["rows"]
     assert [r["seeds"] for r in rows] == [1, 2]
     assert all(r["gradient_steps"] == 2 and r["update_s"] > 0 and r["transitions_per_s"] > 0 for r in rows)

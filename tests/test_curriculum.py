@@ -1,8 +1,5 @@
 """Samplers, the curriculum transform's slot protocol, grounding, Manual CL, and the method factory."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -15,7 +12,6 @@ from gcl.curriculum import (CurriculumTransform, EpsilonMixtureSampler, MethodCo
 from gcl.curriculum.methods import VAEDecoderConfig
 from gcl.errors import UserError
 
-ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("base_rl", "manual_cl", "clutr", "gcl", "gcl_wo_real", "gcl_wo_task", "gcl_wo_perf")
 
 
@@ -136,10 +132,8 @@ def test_transform_checks_the_env_batch():
         transform._check_batch(torch.Size([3]))
 
 
-def test_example_on_a_non_barn_env_runs():
-    spec = importlib.util.spec_from_file_location("curriculum_any_env", ROOT / "examples" / "curriculum_any_env.py")
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
+def test_example_on_a_non_barn_env_runs(load_script):
+    example = load_script("examples/curriculum_any_env.py")
     result = example.main(num_slots=4, steps=120, seed=0)
     assert result["tasks_scored"] > 10 and result["direct_regret"] == 4.0
     assert result["mean_regret"] > 0

@@ -5,9 +5,7 @@ Pallas kernels run in Pallas' interpreter here, and are lowered for CUDA without
 
 from __future__ import annotations
 
-import importlib.util
 from functools import partial
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -21,16 +19,11 @@ from barn_nav.sim import lidar
 from barn_nav.sim.config import RewardConfig, SimConfig
 from barn_nav.sim.mjx_backend import MjxSim
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "lidar_variants.py"
-
 
 @pytest.fixture(scope="module")
-def variants():
-    """The script as a module (the benchmarks folder is not a package)."""
-    spec = importlib.util.spec_from_file_location("lidar_variants", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def variants(load_script):
+    """The script as a module."""
+    return load_script("benchmarks/lidar_variants.py")
 
 
 def f32(a):
