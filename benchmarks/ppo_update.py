@@ -49,19 +49,24 @@ class BarnSpecs:
 
 
 def random_batch(actor, n: int, steps: int, device: torch.device, gen: torch.Generator) -> TensorDict:
-    """A collected batch ``[n, steps]`` of random observations, the actor's actions and random rewards."""
+    """A collected batch ``[n, steps]`` of random observations, the actor's actions and random rewards,
+    laid out as the env stack collects it: step ``t``'s next observation is step ``t + 1``'s, except
+    where an episode ended (1% of steps), whose next observation is a terminal one of its own."""
 
-    def observations():
-        return {"lidar": torch.rand(n, steps, NUM_BEAMS, generator=gen, device=device) * MAX_RANGE,
-                "goal": torch.randn(n, steps, 2, generator=gen, device=device),
-                "velocity": torch.randn(n, steps, 2, generator=gen, device=device)}
+    def observations(length):
+        return TensorDict({"lidar": torch.rand(n, length, NUM_BEAMS, generator=gen, device=device) * MAX_RANGE,
+                           "goal": torch.randn(n, length, 2, generator=gen, device=device),
+                           "velocity": torch.randn(n, length, 2, generator=gen, device=device)}, [n, length])
 
-    batch = TensorDict(observations(), [n, steps], device=device)
+    following = observations(steps + 1)
+    batch = following[:, :-1].clone()
     with torch.no_grad():
         actor(batch)
     done = torch.rand(n, steps, 1, generator=gen, device=device) < 0.01
-    batch["next"] = TensorDict({**observations(), "reward": torch.randn(n, steps, 1, generator=gen, device=device),
-                                "done": done, "terminated": done.clone()}, [n, steps], device=device)
+    nxt = torch.where(done, observations(steps), following[:, 1:])
+    nxt.update({"reward": torch.randn(n, steps, 1, generator=gen, device=device), "done": done,
+                "terminated": done.clone()})
+    batch["next"] = nxt
     return batch
 
 

@@ -2,7 +2,8 @@
 
 :class:`PPOAgent` owns an actor/critic pair and updates it from one collected
 batch at a time, in the manner of TorchRL's ``sota-implementations/ppo``:
-per epoch, advantages are recomputed with the current critic, the keys the
+per epoch, advantages are recomputed with the current critic (one pass over the
+batch values both the observations and, shifted a step, the next observations), the keys the
 loss reads are flattened and shuffled in one gather, the shuffled batch is cut
 into contiguous minibatches, and each minibatch takes one clipped-gradient Adam
 step on ``loss_objective + loss_critic + loss_entropy``.
@@ -219,8 +220,9 @@ class PPOAgent:
         before = self._snapshot()
         rows: list[torch.Tensor] = []  # per step: [S, k] scalars (on device)
         offsets = (torch.arange(s) * per_seed)[:, None]
+        breaks = self.next_observation_breaks(batch)
         for epoch in range(self.cfg.epochs):
-            self.estimate_advantage(batch)
+            self.estimate_advantage(batch, breaks)
             # one shuffling gather per epoch, each seed's order from its own generator; minibatch i
             # is then the contiguous [S, mb] block i of the gathered batch (a view)
             order = torch.stack([torch.randperm(per_seed, generator=g) for g in self._shuffle]) + offsets
@@ -254,13 +256,53 @@ class PPOAgent:
         return results
 
     @torch.no_grad()
-    def estimate_advantage(self, batch: TensorDictBase) -> TensorDictBase:
-        """GAE of a collected batch ``[S * N, T]`` with the current critic: writes ``state_value``,
-        ``advantage`` and ``value_target`` ``[S * N, T, 1]`` (TorchRL's vectorised GAE, on the device)."""
-        keys = self.critic.in_keys
-        value = self.critic(batch.select(*keys).copy()).get("state_value")
-        next_value = self.critic(batch.get("next").select(*keys).copy()).get("state_value")
+    def next_observation_breaks(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The steps of a collected batch ``[S * N, T]`` whose next observation is not the following step's
+        observation (an episode ended there and its env restarted), seed-major with ``K`` per seed
+        (``K``: the most any seed has; a seed with fewer is padded).
+
+        Returns ``(env, step, valid)``, each ``[S * K]``: the steps' env rows and time indices
+        (``step < T - 1``), and which entries are steps rather than padding (padding points at the
+        seed's first env's last step, whose next value is not replaced). One host read (``K``);
+        the batch does not change during an update, so :meth:`update` finds them once.
+        """
+        s, (rows, t) = self.num_seeds, batch.shape
         nxt = batch.get("next")
+        differs = torch.zeros(rows, t - 1, dtype=torch.bool, device=batch.device)
+        for key in self.critic.in_keys:
+            unequal = batch.get(key)[:, 1:] != nxt.get(key)[:, :-1]
+            while unequal.ndim > 2:  # any feature
+                unequal = unequal.any(-1)
+            differs |= unequal
+        per_seed = differs.reshape(s, -1)  # [S, N * (T - 1)]
+        counts = per_seed.sum(1)
+        k = int(counts.max()) if per_seed.numel() else 0
+        position = torch.argsort((~per_seed).to(torch.uint8), dim=1, stable=True)[:, :k]  # each seed's breaks first
+        valid = torch.arange(k, device=batch.device) < counts[:, None]
+        first_env = torch.arange(s, device=batch.device)[:, None] * (rows // s)
+        env = torch.where(valid, first_env + position // max(t - 1, 1), first_env)
+        step = torch.where(valid, position % max(t - 1, 1), t - 1)
+        return env.flatten(), step.flatten(), valid.flatten()
+
+    @torch.no_grad()
+    def estimate_advantage(self, batch: TensorDictBase, breaks: tuple[torch.Tensor, ...] | None = None) -> TensorDictBase:
+        """GAE of a collected batch ``[S * N, T]`` with the current critic: writes ``state_value``,
+        ``advantage`` and ``value_target`` ``[S * N, T, 1]`` (TorchRL's vectorised GAE, on the device).
+
+        One critic pass over the batch's observations gives both the values and, shifted by one
+        step, the next values: step ``t``'s next observation is step ``t + 1``'s observation except
+        at the last step (its next observations are one more, small pass) and at ``breaks``
+        (:meth:`next_observation_breaks`, found here if not given), where the next observation is
+        the one an episode ended on and is valued on its own."""
+        keys = self.critic.in_keys
+        nxt = batch.get("next")
+        value = self.critic(batch.select(*keys)).get("state_value")  # [N, T, 1]
+        last = self.critic(nxt.select(*keys)[:, -1]).get("state_value")  # [N, 1]
+        next_value = torch.cat([value[:, 1:], last[:, None]], 1)
+        env, step, valid = self.next_observation_breaks(batch) if breaks is None else breaks
+        if env.numel():
+            ended = self.critic(nxt.select(*keys)[env, step]).get("state_value")  # seed-major [S * K, 1]
+            next_value[env, step] = torch.where(valid[:, None], ended, next_value[env, step])
         advantage, target = vec_generalized_advantage_estimate(
             self.cfg.gamma, self.cfg.gae_lambda, value, next_value, nxt.get("reward").to(value.dtype),
             nxt.get("done"), nxt.get("terminated"), time_dim=batch.ndim - 1)

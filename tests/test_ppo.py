@@ -7,9 +7,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives.value.functional import vec_generalized_advantage_estimate
 
 from gcl.models import ModelConfig, make_agent_modules
 from gcl.ppo import PPOAgent, PPOConfig, TrainingDiverged
+from gcl.seeding import SeedRNG
 
 N = 64
 SMALL = ModelConfig(conv_channels=(4,), hidden=(32,))
@@ -176,6 +178,50 @@ def test_minibatches_carry_only_what_the_loss_reads():
         got = agent.loss(flat.select(*agent.minibatch_keys))
     for key in ("loss_objective", "loss_critic"):
         torch.testing.assert_close(got[key], expected[key])
+
+
+def collected_batch(actor, gen, steps: int) -> TensorDict:
+    """``[N, steps]`` as the env stack collects it: step ``t + 1``'s observation is step ``t``'s next one,
+    except where an episode ended (``done``): there the next observation is the terminal one and the
+    following step starts from a restart."""
+    obs = [observations(gen) for _ in range(steps + 1)]
+    done = torch.rand(N, steps, 1, generator=gen) < 0.2
+    out = []
+    for t in range(steps):
+        td = obs[t].clone()
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            actor(td)
+        nxt = torch.where(done[:, t], observations(gen), obs[t + 1])
+        nxt["reward"] = torch.randn(N, 1, generator=gen)
+        nxt["done"] = done[:, t].clone()
+        nxt["terminated"] = done[:, t] & (torch.rand(N, 1, generator=gen) < 0.5)
+        td["next"] = nxt
+        out.append(td)
+    return torch.stack(out, 1)
+
+
+@pytest.mark.parametrize("seeds", [(0,), (0, 1)])
+def test_one_critic_pass_gives_the_values_of_the_next_observations(seeds):
+    # two seeds: the ended steps' next observations are valued by their own seed's critic
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs, [SeedRNG(s).active for s in seeds] if len(seeds) > 1 else None)
+    batch = collected_batch(actor, torch.Generator().manual_seed(0), steps=6)
+    agent = PPOAgent(actor, critic, PPOConfig(), seeds=seeds)
+    breaks = agent.next_observation_breaks(batch)
+    env, step, valid = breaks
+    ended = batch["next", "done"][:, :-1, 0]
+    assert sorted(zip(env[valid].tolist(), step[valid].tolist())) == [tuple(i) for i in ended.nonzero().tolist()]
+    got = agent.estimate_advantage(batch.clone(), breaks)
+    # the reference: the critic on every next observation (a second full pass)
+    with torch.no_grad():
+        value = critic(batch.select(*critic.in_keys))["state_value"]
+        next_value = critic(batch["next"].select(*critic.in_keys))["state_value"]
+        advantage, target = vec_generalized_advantage_estimate(
+            0.99, 0.95, value, next_value, batch["next", "reward"], batch["next", "done"], batch["next", "terminated"],
+            time_dim=1)
+    torch.testing.assert_close(got["state_value"], value)
+    torch.testing.assert_close(got["advantage"], advantage)
+    torch.testing.assert_close(got["value_target"], target)
 
 
 def test_the_minibatch_step_returns_a_tensordict_as_cuda_graph_capture_requires():
