@@ -79,8 +79,7 @@ class ModelConfig:
         conv_channels: output channels of each stride-2 conv layer over the pooled scan.
         conv_kernel: kernel size of every conv layer.
         conv_impl: how the seed-stacked convs run: ``grouped`` (one grouped ``conv1d`` per layer,
-            cuDNN / oneDNN; :class:`SeedConv1d`; the first, on the one-channel scan, as
-            :class:`SeedScanConv1d`) or ``windows`` (the scan's windows, ``Tensor.unfold``,
+            cuDNN / oneDNN; :class:`SeedConv1d`) or ``windows`` (the scan's windows, ``Tensor.unfold``,
             and one batched matmul per layer; :class:`SeedWindowConv1d`). The same
             function of the same parameters (up to float rounding), so checkpoints load into either.
         hidden: widths of the MLP head after the encoder.
@@ -189,23 +188,6 @@ class SeedWindowConv1d(SeedConv1d):
         return x.transpose(-1, -2).flatten(2)
 
 
-class SeedScanConv1d(SeedWindowConv1d):
-    """The first :class:`SeedConv1d` layer, over the one-channel scan, as :class:`SeedWindowConv1d`'s batched
-    matmul of the scan's windows: ``[S, n, L, 1] -> [n, S * C_out, L_out]`` (the grouped layers' layout).
-
-    A grouped convolution with one input channel per group takes PyTorch's depthwise path, slow on a
-    GPU (its weight gradient most); the scan needs no gradient, so its windows are a view that costs
-    nothing to differentiate through. The parameters are :class:`SeedConv1d`'s.
-    """
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = super().forward(x)  # [S, n, L_out, C_out]
-        s, n, length, c = y.shape
-        return y.permute(1, 0, 3, 2).reshape(n, s * c, length)
-
-    to_features = SeedConv1d.to_features
-
-
 class SeedMLP(nn.Sequential):
     """``S`` MLPs with tanh between their :class:`SeedLinear` layers: ``[S, n, in] -> [S, n, out]``."""
 
@@ -233,12 +215,8 @@ class NavEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.register_buffer("velocity_scale", torch.as_tensor(velocity_scale, dtype=torch.float32))
-        stacks = list(zip(*convs))
-        if cfg.conv_impl == "windows":
-            layers = [SeedWindowConv1d(stacked) for stacked in stacks]
-        else:  # the scan's layer as windows, the others grouped
-            layers = [SeedScanConv1d(stacks[0]), *(SeedConv1d(stacked) for stacked in stacks[1:])]
-        self.convs = nn.ModuleList(layers)
+        layer = SeedWindowConv1d if cfg.conv_impl == "windows" else SeedConv1d
+        self.convs = nn.ModuleList(layer(stacked) for stacked in zip(*convs))
         self.out_features = conv_output_size(num_beams, cfg) + 3 + 2
 
     def forward(self, lidar: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:

@@ -12,8 +12,8 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from gcl.models import (CONV_IMPLS, ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SeedScanConv1d,
-                        SeedWindowConv1d, SquashedNormal, make_agent_modules)
+from gcl.models import (CONV_IMPLS, ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SeedWindowConv1d,
+                        SquashedNormal, make_agent_modules)
 
 from test_ppo import N, Specs, observations
 
@@ -33,13 +33,6 @@ def test_seed_layers_compute_each_seed_s_own_layer():
     assert windows.shape == (3, 10, 23, 6)
     for s, conv in enumerate(convs):
         torch.testing.assert_close(windows[s].transpose(-1, -2), conv(x[s]), rtol=1e-5, atol=1e-5)
-    scan_convs = [nn.Conv1d(1, 6, 5, stride=2, padding=2) for _ in range(3)]
-    scan = torch.randn(3, 10, 45)  # [S, n, L]: the one-channel scan, as the encoder's first layer reads it
-    layer = SeedScanConv1d(scan_convs)
-    out = layer(layer.from_scan(scan))  # in the grouped layers' layout [n, S * C_out, L_out]
-    assert out.shape == (10, 3 * 6, 23)
-    for s, conv in enumerate(scan_convs):
-        torch.testing.assert_close(out.reshape(10, 3, 6, 23)[:, s], conv(scan[s][:, None]), rtol=1e-5, atol=1e-5)
     y = torch.randn(3, 10, 7)
     for layers in (linears, [nn.Linear(7, 1) for _ in range(3)]):  # one output: the row-wise product
         out = SeedLinear(layers)(y)
