@@ -268,7 +268,8 @@ class PPOAgent:
         """
         s, (rows, t) = self.num_seeds, batch.shape
         nxt = batch.get("next")
-        differs = torch.zeros(rows, t - 1, dtype=torch.bool, device=batch.device)
+        device = nxt.get("done").device  # (a tensordict need not have a device)
+        differs = torch.zeros(rows, t - 1, dtype=torch.bool, device=device)
         for key in self.critic.in_keys:
             unequal = batch.get(key)[:, 1:] != nxt.get(key)[:, :-1]
             while unequal.ndim > 2:  # any feature
@@ -278,8 +279,8 @@ class PPOAgent:
         counts = per_seed.sum(1)
         k = int(counts.max()) if per_seed.numel() else 0
         position = torch.argsort((~per_seed).to(torch.uint8), dim=1, stable=True)[:, :k]  # each seed's breaks first
-        valid = torch.arange(k, device=batch.device) < counts[:, None]
-        first_env = torch.arange(s, device=batch.device)[:, None] * (rows // s)
+        valid = torch.arange(k, device=device) < counts[:, None]
+        first_env = torch.arange(s, device=device)[:, None] * (rows // s)
         env = torch.where(valid, first_env + position // max(t - 1, 1), first_env)
         step = torch.where(valid, position % max(t - 1, 1), t - 1)
         return env.flatten(), step.flatten(), valid.flatten()
