@@ -286,7 +286,8 @@ class PPOAgent:
         return env.flatten(), step.flatten(), valid.flatten()
 
     @torch.no_grad()
-    def estimate_advantage(self, batch: TensorDictBase, breaks: tuple[torch.Tensor, ...] | None = None) -> TensorDictBase:
+    def estimate_advantage(self, batch: TensorDictBase,
+                           breaks: tuple[torch.Tensor, ...] | None = None) -> TensorDictBase:
         """GAE of a collected batch ``[S * N, T]`` with the current critic: writes ``state_value``,
         ``advantage`` and ``value_target`` ``[S * N, T, 1]`` (TorchRL's vectorised GAE, on the device).
 
