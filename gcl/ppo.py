@@ -220,9 +220,9 @@ class PPOAgent:
         before = self._snapshot()
         rows: list[torch.Tensor] = []  # per step: [S, k] scalars (on device)
         offsets = (torch.arange(s) * per_seed)[:, None]
-        breaks = self.next_observation_breaks(batch)
+        truncated = self.truncated_steps(batch)
         for epoch in range(self.cfg.epochs):
-            self.estimate_advantage(batch, breaks)
+            self.estimate_advantage(batch, truncated)
             # one shuffling gather per epoch, each seed's order from its own generator; minibatch i
             # is then the contiguous [S, mb] block i of the gathered batch (a view)
             order = torch.stack([torch.randperm(per_seed, generator=g) for g in self._shuffle]) + offsets
@@ -256,52 +256,48 @@ class PPOAgent:
         return results
 
     @torch.no_grad()
-    def next_observation_breaks(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The steps of a collected batch ``[S * N, T]`` whose next observation is not the following step's
-        observation (an episode ended there and its env restarted), seed-major with ``K`` per seed
-        (``K``: the most any seed has; a seed with fewer is padded).
+    def truncated_steps(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The steps of a collected batch ``[S * N, T]`` before its last where an episode was cut short
+        (``done`` but not ``terminated``): their next observation is the one the episode stopped on, not
+        the following step's restart, and GAE bootstraps from its value (a terminated step's next value
+        is not used; elsewhere step ``t``'s next observation is step ``t + 1``'s, as TorchRL's shifted
+        value estimation also assumes). Seed-major, ``K`` per seed (the most any seed has; fewer padded).
 
-        Returns ``(env, step, valid)``, each ``[S * K]``: the steps' env rows and time indices
-        (``step < T - 1``), and which entries are steps rather than padding (padding points at the
-        seed's first env's last step, whose next value is not replaced). One host read (``K``);
-        the batch does not change during an update, so :meth:`update` finds them once.
+        Returns ``(env, step, valid)``, each ``[S * K]``: the steps' env rows and time indices, and which
+        entries are steps rather than padding (padding points at the seed's first env's last step, whose
+        next value is not replaced). One host read (``K``); :meth:`update` finds them once.
         """
         s, (rows, t) = self.num_seeds, batch.shape
         nxt = batch.get("next")
-        device = nxt.get("done").device  # (a tensordict need not have a device)
-        differs = torch.zeros(rows, t - 1, dtype=torch.bool, device=device)
-        for key in self.critic.in_keys:
-            unequal = batch.get(key)[:, 1:] != nxt.get(key)[:, :-1]
-            while unequal.ndim > 2:  # any feature
-                unequal = unequal.any(-1)
-            differs |= unequal
-        per_seed = differs.reshape(s, -1)  # [S, N * (T - 1)]
+        done, terminated = nxt.get("done"), nxt.get("terminated")
+        per_seed = (done & ~terminated).reshape(rows, t, -1).any(-1)[:, :-1].reshape(s, -1)  # [S, N * (T - 1)]
         counts = per_seed.sum(1)
         k = int(counts.max()) if per_seed.numel() else 0
-        position = torch.argsort((~per_seed).to(torch.uint8), dim=1, stable=True)[:, :k]  # each seed's breaks first
-        valid = torch.arange(k, device=device) < counts[:, None]
-        first_env = torch.arange(s, device=device)[:, None] * (rows // s)
-        env = torch.where(valid, first_env + position // max(t - 1, 1), first_env)
-        step = torch.where(valid, position % max(t - 1, 1), t - 1)
+        position = torch.argsort((~per_seed).to(torch.uint8), dim=1, stable=True)[:, :k]  # each seed's steps first
+        valid = torch.arange(k, device=done.device) < counts[:, None]
+        first_env = torch.arange(s, device=done.device)[:, None] * (rows // s)
+        width = max(t - 1, 1)
+        env = torch.where(valid, first_env + position // width, first_env)
+        step = torch.where(valid, position % width, t - 1)
         return env.flatten(), step.flatten(), valid.flatten()
 
     @torch.no_grad()
     def estimate_advantage(self, batch: TensorDictBase,
-                           breaks: tuple[torch.Tensor, ...] | None = None) -> TensorDictBase:
+                           truncated: tuple[torch.Tensor, ...] | None = None) -> TensorDictBase:
         """GAE of a collected batch ``[S * N, T]`` with the current critic: writes ``state_value``,
         ``advantage`` and ``value_target`` ``[S * N, T, 1]`` (TorchRL's vectorised GAE, on the device).
 
         One critic pass over the batch's observations gives both the values and, shifted by one
         step, the next values: step ``t``'s next observation is step ``t + 1``'s observation except
-        at the last step (its next observations are one more, small pass) and at ``breaks``
-        (:meth:`next_observation_breaks`, found here if not given), where the next observation is
-        the one an episode ended on and is valued on its own."""
+        at the last step (its next observations are one more, small pass) and at ``truncated``
+        (:meth:`truncated_steps`, found here if not given), where the next observation is the one an
+        episode was cut short on and is valued on its own."""
         keys = self.critic.in_keys
         nxt = batch.get("next")
         value = self.critic(batch.select(*keys)).get("state_value")  # [N, T, 1]
         last = self.critic(nxt.select(*keys)[:, -1]).get("state_value")  # [N, 1]
         next_value = torch.cat([value[:, 1:], last[:, None]], 1)
-        env, step, valid = self.next_observation_breaks(batch) if breaks is None else breaks
+        env, step, valid = self.truncated_steps(batch) if truncated is None else truncated
         if env.numel():
             ended = self.critic(nxt.select(*keys)[env, step]).get("state_value")  # seed-major [S * K, 1]
             next_value[env, step] = torch.where(valid[:, None], ended, next_value[env, step])

@@ -202,16 +202,17 @@ def collected_batch(actor, gen, steps: int) -> TensorDict:
 
 @pytest.mark.parametrize("seeds", [(0,), (0, 1)])
 def test_one_critic_pass_gives_the_values_of_the_next_observations(seeds):
-    # two seeds: the ended steps' next observations are valued by their own seed's critic
+    # two seeds: the truncated steps' next observations are valued by their own seed's critic
     torch.manual_seed(0)
     actor, critic = make_agent_modules(SMALL, Specs, [SeedRNG(s).active for s in seeds] if len(seeds) > 1 else None)
     batch = collected_batch(actor, torch.Generator().manual_seed(0), steps=6)
     agent = PPOAgent(actor, critic, PPOConfig(), seeds=seeds)
-    breaks = agent.next_observation_breaks(batch)
-    env, step, valid = breaks
-    ended = batch["next", "done"][:, :-1, 0]
-    assert sorted(zip(env[valid].tolist(), step[valid].tolist())) == [tuple(i) for i in ended.nonzero().tolist()]
-    got = agent.estimate_advantage(batch.clone(), breaks)
+    truncated = agent.truncated_steps(batch)
+    env, step, valid = truncated
+    cut_short = (batch["next", "done"] & ~batch["next", "terminated"])[:, :-1, 0]
+    assert cut_short.any() and (batch["next", "terminated"][:, :-1]).any()
+    assert sorted(zip(env[valid].tolist(), step[valid].tolist())) == [tuple(i) for i in cut_short.nonzero().tolist()]
+    got = agent.estimate_advantage(batch.clone(), truncated)
     # the reference: the critic on every next observation (a second full pass)
     with torch.no_grad():
         value = critic(batch.select(*critic.in_keys))["state_value"]

@@ -50,7 +50,7 @@ def backend_calls(monkeypatch):
 def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_reads, method, seeds):
     """The env stack's step and the policy read no value on the host (the action check aside: one per step when
     on); a PPO update reads three values per epoch (TorchRL's vectorised GAE: the longest trajectory, which sizes
-    its padding), two per update (the most ended steps of a seed, which sizes their critic pass, and the NaN
+    its padding), two per update (the most truncated steps of a seed, which sizes their critic pass, and the NaN
     guard) and copies its scalars once; an iteration's other reads are the boundary's
     (logging, the curriculum's tables, the restarts' reset)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
