@@ -198,14 +198,18 @@ def test_every_real_world_is_routable():
     assert has_route(grids).all()
 
 
-def test_small_batch_labelling_agrees_with_the_bit_parallel_fill():
-    """has_route answers small batches by labelling and large ones by the bit fill: same answers."""
+def test_batch_labelling_agrees_with_the_bit_parallel_fill(monkeypatch):
+    """has_route labels batches up to paths._LABEL_BATCH maps and fills larger ones bit-parallel: same
+    answers, and a labelled batch answers each map as that map alone."""
     from barn_nav.maps import paths
     from barn_nav.maps.generator import cellular_automaton
 
     rng = np.random.default_rng(3)
     grids = np.concatenate([cellular_automaton(rng, 40, p, 2) for p in (0.2, 0.3, 0.35)])
-    big = paths.has_route(grids)  # 120 maps: the bit-parallel fill
-    small = np.concatenate([paths.has_route(grids[i:i + 8]) for i in range(0, len(grids), 8)])
-    assert big.any() and not big.all()
-    np.testing.assert_array_equal(big, small)
+    labelled = paths.has_route(grids)  # 120 maps: labelled
+    alone = np.concatenate([paths.has_route(grids[i:i + 1]) for i in range(len(grids))])
+    monkeypatch.setattr(paths, "_LABEL_BATCH", 8)
+    filled = paths.has_route(grids)  # the bit-parallel fill
+    assert labelled.any() and not labelled.all()
+    np.testing.assert_array_equal(labelled, filled)
+    np.testing.assert_array_equal(labelled, alone)

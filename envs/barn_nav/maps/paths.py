@@ -37,7 +37,8 @@ One raster serves both functions, so they always agree:
   would wrongly close it.
 * :func:`has_route`: connected components of the free raster between a corridor row below
   the field and the first row above it that no field cylinder reaches; a map is routable when
-  one component touches both. Vectorized over the batch, about 10 us per map.
+  one component touches both. One labelling of the whole batch (about 35 us a map), or a
+  bit-parallel fill for batches of over 1024 maps.
 * :func:`shortest_paths`: Dijkstra on the same graph (one block-diagonal sparse
   graph for the whole batch), from the start node to a virtual goal node joined
   to every node of the exit row by its straight-line distance to ``GOAL_XY``;
@@ -206,22 +207,28 @@ def _fill_row(seed: np.ndarray, free: np.ndarray) -> np.ndarray:
     return x
 
 
-#: batches up to this size use per-map connected-component labelling: the bit-parallel fill's
-#: Python row sweeps cost ~10 ms whatever the batch, labelling ~0.1 ms per map
-_SMALL_BATCH = 32
+#: batches up to this size are labelled (one 8-connected labelling of the whole batch, about 35 us a
+#: map); larger ones take the bit-parallel fill, whose Python row sweeps cost about 20 ms whatever the
+#: batch plus about 20 us a map (2-core CPU, 2026-12-24: 50 maps 1.9 vs 20.8 ms, 750 maps 25 vs 35 ms,
+#: 6000 maps 224 vs 143 ms)
+_LABEL_BATCH = 1024
+
+#: 8-connected within a raster ``[59, rows]``, never across the maps of a batch ``[N, 59, rows]``
+_WITHIN_MAP_8 = np.zeros((3, 3, 3), dtype=bool)
+_WITHIN_MAP_8[1] = True
 
 
 def _has_route_labelled(grids: np.ndarray) -> np.ndarray:
-    """:func:`has_route` by 8-connected labelling of each map's free raster (same answer)."""
+    """:func:`has_route` by 8-connected labelling of the batch's free rasters (same answer): a map is
+    routable when one component holds a node of the entry row and one of the exit row."""
     from scipy import ndimage
 
     free = cspace_free(grids, ENTRY_ROW, EXIT_ROW)  # [N, 59, rows]
-    out = np.zeros(len(free), dtype=bool)
-    for n, raster in enumerate(free):
-        labels, _ = ndimage.label(raster, structure=np.ones((3, 3), dtype=bool))
-        entry, exit_ = labels[:, 0], labels[:, -1]
-        out[n] = bool(np.intersect1d(entry[entry > 0], exit_[exit_ > 0]).size)
-    return out
+    labels, count = ndimage.label(free, structure=_WITHIN_MAP_8)
+    touches_entry = np.zeros(count + 1, dtype=bool)
+    touches_entry[labels[:, :, 0].ravel()] = True
+    touches_entry[0] = False
+    return touches_entry[labels[:, :, -1]].any(axis=1)
 
 
 def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
@@ -229,16 +236,17 @@ def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
 
     What the simulator can drive (the C-space raster of the module docstring, whose 8-connected
     edges are all clear segments); BARN's stricter clearance rule is :func:`has_inflated_route`.
-    Bit-parallel flood fill (8-connected) of the free raster, one uint64 per raster row, from the
-    corridor row ``ENTRY_ROW`` to the exit row ``EXIT_ROW``, sweeping up and down until no
-    reached set changes.
+    Up to ``_LABEL_BATCH`` maps, one connected-component labelling of the batch's free rasters;
+    beyond, a bit-parallel flood fill (8-connected) of the free raster, one uint64 per raster row,
+    from the corridor row ``ENTRY_ROW`` to the exit row ``EXIT_ROW``, sweeping up and down until no
+    reached set changes (the faster of the two at each size; same answers).
 
     Args:
         grids: ``[N, 30, 30]`` (or one ``[30, 30]``) occupancy.
         chunk: maps processed together (bounds memory).
     """
     grids = validate_grids(grids)
-    if grids.shape[0] <= _SMALL_BATCH:
+    if grids.shape[0] <= _LABEL_BATCH:
         return _has_route_labelled(grids)
     out = np.zeros(grids.shape[0], dtype=bool)
     for lo in range(0, grids.shape[0], chunk):
