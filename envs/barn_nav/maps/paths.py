@@ -218,17 +218,22 @@ _WITHIN_MAP_8 = np.zeros((3, 3, 3), dtype=bool)
 _WITHIN_MAP_8[1] = True
 
 
+def _first_to_last(labels: np.ndarray, count: int) -> np.ndarray:
+    """Per map of a labelled batch ``[N, A, B]`` (``count`` components, 0 = background): whether some
+    component holds both a cell of the first column ``[:, :, 0]`` and a cell of the last ``[:, :, -1]``, ``[N]``."""
+    touches_first = np.zeros(count + 1, dtype=bool)
+    touches_first[labels[:, :, 0].ravel()] = True
+    touches_first[0] = False
+    return touches_first[labels[:, :, -1]].any(axis=1)
+
+
 def _has_route_labelled(grids: np.ndarray) -> np.ndarray:
     """:func:`has_route` by 8-connected labelling of the batch's free rasters (same answer): a map is
-    routable when one component holds a node of the entry row and one of the exit row."""
+    routable when some component holds both a node of the entry row and a node of the exit row."""
     from scipy import ndimage
 
     free = cspace_free(grids, ENTRY_ROW, EXIT_ROW)  # [N, 59, rows]
-    labels, count = ndimage.label(free, structure=_WITHIN_MAP_8)
-    touches_entry = np.zeros(count + 1, dtype=bool)
-    touches_entry[labels[:, :, 0].ravel()] = True
-    touches_entry[0] = False
-    return touches_entry[labels[:, :, -1]].any(axis=1)
+    return _first_to_last(*ndimage.label(free, structure=_WITHIN_MAP_8))
 
 
 def has_route(grids: np.ndarray, chunk: int = 16384) -> np.ndarray:
@@ -305,12 +310,7 @@ def has_inflated_route(grids: np.ndarray, inflation: int = ROUTE_INFLATION) -> n
     free = ~padded[:, k : k + GRID_SIZE, k : k + GRID_SIZE]
     cardinal = np.zeros((3, 3, 3), dtype=bool)
     cardinal[1] = ndimage.generate_binary_structure(2, 1)  # 4-connected within a map, never across maps
-    labels, count = ndimage.label(free, structure=cardinal)
-    touches_entry = np.zeros(count + 1, dtype=bool)
-    touches_entry[labels[:, :, 0].ravel()] = True
-    touches_entry[0] = False
-    through = touches_entry[labels[:, :, -1]]  # [N, 30]: exit cells in an entry-reaching component
-    return through.any(axis=1)
+    return _first_to_last(*ndimage.label(free, structure=cardinal))  # entry column c = 0, exit c = 29
 
 
 # ---------------------------------------------------------------- shortest paths
