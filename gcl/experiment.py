@@ -347,11 +347,14 @@ def _worker_main(method_dir: str, overrides: list[str], seeds: list[int], deadli
     early: list[int] = []  # a signal while the trainer is being built (its own handlers take over in train)
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda signum, frame: early.append(signum))
-    with open(log, "a", buffering=1) as out:
-        os.dup2(out.fileno(), 1)
-        os.dup2(out.fileno(), 2)
-        sys.stdout = sys.stderr = out
-        stopped = train_method(Path(method_dir), overrides, seeds, deadline, cancelled=lambda: bool(early))
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)  # the process's own and its libraries' output (JAX, CUDA) go to the log too
+    os.dup2(fd, 2)
+    os.close(fd)
+    # never closed: an error's traceback (printed by multiprocessing after this returns) still reaches the log
+    sys.stdout = open(1, "w", buffering=1, closefd=False, errors="backslashreplace")
+    sys.stderr = open(2, "w", buffering=1, closefd=False, errors="backslashreplace")
+    stopped = train_method(Path(method_dir), overrides, seeds, deadline, cancelled=lambda: bool(early))
     stopped = early[0] if early else stopped
     sys.exit(0 if stopped is None else 128 + int(stopped))
 

@@ -206,6 +206,9 @@ def test_a_method_that_fails_in_its_worker_stops_the_experiment_with_its_error(t
     assert gcl_main(argv) == 2
     message = one_error_line(capsys)
     assert "method base_rl failed in its worker (exit status 1)" in message and "logs/base_rl.log" in message
+    log = (exp / "logs" / "base_rl.log").read_text()
+    assert "Traceback (most recent call last)" in log and "lost sys.stderr" not in log  # the worker's own error
+    assert str(checkpoint) in log.strip().splitlines()[-1] and str(checkpoint) in message
     assert checkpoint.read_bytes() == b"not a checkpoint"  # nothing overwritten
     assert record(exp)["commands"][1]["status"] == "error"
 
