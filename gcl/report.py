@@ -1052,11 +1052,12 @@ def _md_hardware(exp: Experiment, data: dict) -> list[str]:
               + (" (methods that trained side by side, `--workers` > 1, shared the device, so their runs' "
                  "wall times overlap and sum to more than the commands')"
                  if any(int(c.get("workers") or 1) > 1 for c in commands) else "") + ":", ""]
-    return lines + _table(["#", "Command", "Start", "Wall time (s)", "Workers", "Device"],
+    return lines + _table(["#", "Command", "Start", "Wall time (s)", "Workers", "Device", "Ended", "Finished"],
                           [[str(i + 1), f"`{shlex.join(str(a) for a in c.get('argv') or [])}`",
                             str(c.get("started", "-")), _num(c.get("wall_s"), 1), str(c.get("workers") or 1),
-                            str(c.get("device", "-"))]
-                           for i, c in enumerate(commands)], "rllrrl") + [""]
+                            str(c.get("device", "-")), str(c.get("status", "-")),
+                            ", ".join(method_label(m) for m in c.get("finished") or []) or "-"]
+                           for i, c in enumerate(commands)], "rllrrlll") + [""]
 
 
 def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None], title: str) -> str:

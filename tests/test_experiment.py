@@ -185,6 +185,7 @@ def test_methods_trained_in_worker_processes_compute_what_they_compute_alone(pap
     assert "methods that trained side by side, `--workers` > 1, shared the device" in text
     hardware = text.split("## Hardware, commit, commands, wall time", 1)[1]
     assert "| Workers |" in hardware and hardware.count("| 2 | cpu |") == 2
+    assert "| 2 | cpu | time limit | - |" in hardware and "| 2 | cpu | done | " in hardware  # how each ended
 
 
 def test_with_workers_the_methods_with_an_antagonist_start_first(taskset_path):

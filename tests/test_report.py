@@ -19,7 +19,7 @@ from gcl.errors import UserError
 from gcl.report import (ABLATIONS, METHODS, PAPER_ABLATION_SUCCESS, PAPER_CLAIMS, PAPER_TABLE_II, REPORT_TITLE,
                         TABLE_II_METRICS, BootstrapConfig, Claim, bootstrap_difference_interval,
                         bootstrap_mean_interval, ceiling_note, check_claim, compute_report, draw_environments,
-                        load_experiment, load_seed_run, relative_gain, seed_band, write_report)
+                        load_experiment, load_seed_run, method_label, relative_gain, seed_band, write_report)
 from test_cli_train import one_error_line
 
 SEEDS = (0, 1)
@@ -84,7 +84,8 @@ def test_report_of_the_paper_experiment_writes_every_table_and_figure(experiment
     assert sorted(methods) == sorted(METHODS) and data["methods"] == methods
     assert data["provenance"]["commits"] == ([record["git"]["commit"]] if record["git"]["commit"] else [])
     assert table(text, "Hardware, commit, commands, wall time") == [
-        [str(i), f"`{shlex.join(c['argv'])}`", c["started"], f"{c['wall_s']:.1f}", "1", "cpu"]
+        [str(i), f"`{shlex.join(c['argv'])}`", c["started"], f"{c['wall_s']:.1f}", "1", "cpu", c["status"],
+         ", ".join(method_label(m) for m in c["finished"]) or "-"]
         for i, c in enumerate(record["commands"], 1)]
     # a method's seeds trained as one batch, each logging the batch's wall time: the method counts it once
     def wall_s(method, seed):
@@ -248,7 +249,7 @@ def test_unfinished_and_missing_runs_are_reported(paper_experiment, tmp_path):
     assert {(r["better"], r["worse"]) for r in not_measured} == {("gcl", "manual_cl")} and len(not_measured) == 3
     assert text.count("- **not measured**: GCL > Manual CL") == 3
     commands = table(text, "Hardware, commit, commands, wall time")
-    assert commands == [["1", "`gcl experiment paper --seeds 3`", "2026-01-02T03:04:05", "12.5", "1", "cpu"]]
+    assert commands == [["1", "`gcl experiment paper --seeds 3`", "2026-01-02T03:04:05", "12.5", "1", "cpu", "-", "-"]]
     assert "side by side" not in text  # one method at a time: no note on overlapping wall times
     assert "Preset `smoke`, overrides: `env.num_envs=2`." in text
 
