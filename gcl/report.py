@@ -80,6 +80,18 @@ PAPER_TABLE_II: dict[str, dict[str, tuple[float, float]]] = {
 }
 #: the paper's Table III: test success (%) of the ablations (GCL's is Table II's)
 PAPER_ABLATION_SUCCESS: dict[str, float] = {"gcl_wo_real": 76.36, "gcl_wo_task": 79.86, "gcl_wo_perf": 77.69}
+#: the paper's Table I (hyperparameters): what, the config key that holds it, the paper's value. The
+#: teacher's keys exist only in the methods with a teacher. The latent task dimension (32) is the VAE's.
+PAPER_TABLE_I: tuple[tuple[str, str, float], ...] = (
+    ("Parallel environments", "env.num_envs", 128),
+    ("Training epochs (PPO iterations)", "trainer.iterations", 5000),
+    ("Student learning rate", "ppo.lr", 3e-4),
+    ("Student PPO epochs", "ppo.epochs", 5),
+    ("Student discount factor", "ppo.gamma", 0.99),
+    ("Teacher learning rate", "method.teacher.ppo.lr", 1e-4),
+    ("Teacher PPO epochs", "method.teacher.ppo.epochs", 10),
+    ("Teacher discount factor", "method.teacher.ppo.gamma", 0.99),
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -566,6 +578,41 @@ def config_differences(exp: Experiment) -> dict[str, dict[str, list]]:
     return out
 
 
+def paper_hyperparameters(exp: Experiment) -> list[dict[str, Any]]:
+    """Each row of :data:`PAPER_TABLE_I` against the runs: ``name``, ``key``, ``paper`` and ``here`` (the
+    distinct values the runs that have the key used), ``same`` (every one equals the paper's)."""
+    flat = [_flatten(r.config) for r in exp.all_runs()]
+    rows = []
+    for name, key, paper in PAPER_TABLE_I:
+        here = _unique(f.get(key) for f in flat)
+        rows.append({"name": name, "key": key, "paper": paper, "here": here,
+                     "same": bool(here) and all(isinstance(v, (int, float)) and math.isclose(v, paper) for v in here)})
+    return rows
+
+
+#: how the values that neither the paper gives nor the design fixes were chosen (config key, how), for the
+#: report's protocol; docs/training.md ("Why the defaults are what they are") has the measurements
+PROTOCOL_CHOICES: tuple[tuple[str, str], ...] = (
+    ("method.epsilon", "0.5 set before any run (equal shares of real and generated tasks; the paper gives no "
+                       "value), not tuned; 0 defines CLUTR and GCL w/o real"),
+    ("method.vae.checkpoint", "the real VAE's training epochs: by its reconstruction of the validation maps "
+                              "(`docs/gcl.md`), which it never trains on"),
+    ("env.reward.time", "validation success of CPU `smoke` runs, 2 seeds each"),
+    ("env.reward.progress_distance", "validation success of CPU `smoke` runs, 2 seeds each"),
+    ("env.train_time_limit_s", "training statistics (training episodes stuck in place), no evaluation split"),
+    ("ppo.minibatch_size", "**test** success of three `fast` runs of older code (2026-12-12): a choice made "
+                           "on the test split, not yet re-made on the validation maps"),
+    ("trainer.iterations", "the GPU time the experiment had; checked against Base RL's validation plateau "
+                           "(above)"),
+)
+
+
+def protocol_choices(exp: Experiment) -> list[dict[str, Any]]:
+    """:data:`PROTOCOL_CHOICES` with the values the runs used: ``key``, ``here`` (distinct values), ``how``."""
+    flat = [_flatten(r.config) for r in exp.all_runs()]
+    return [{"key": key, "here": _unique(f.get(key) for f in flat), "how": how} for key, how in PROTOCOL_CHOICES]
+
+
 # ------------------------------------------------------------- provenance
 def _unique(values: Iterable) -> list:
     out = []
@@ -913,6 +960,17 @@ def _md_protocol(exp: Experiment, data: dict) -> list[str]:
                      f"{_num(plateau['threshold'], 0)} points)." if plateau["levelled"] else
                      f"it was **still rising** (more than {_num(plateau['threshold'], 0)} points): the budget is "
                      "short of Base RL's plateau, and the comparison is one of early learning.")]
+    lines += ["", "The paper's hyperparameters (its Table I) against the runs' configs:", ""]
+    lines += _table(["Parameter", "Config key", "Paper", "Here", "Same"],
+                    [[r["name"], f"`{r['key']}`", f"{r['paper']:g}",
+                      ", ".join(f"{v:g}" if isinstance(v, (int, float)) else str(v) for v in r["here"]) or "-",
+                      "yes" if r["same"] else "no"] for r in data["table_i"]], "llrrl")
+    lines += ["", "The values the paper does not give, and how each was chosen (every other value is the design's "
+              "default, set without comparing runs; the test split is read only by each run's final evaluation, "
+              "after its training; `docs/training.md` has the measurements):", ""]
+    lines += _table(["Config key", "Here", "How it was chosen"],
+                    [[f"`{c['key']}`", ", ".join(map(str, c["here"])) or "-", c["how"]] for c in data["choices"]],
+                    "lrl")
     return lines + [""]
 
 
@@ -1105,12 +1163,14 @@ def plateau_check(data: dict, method: str = "base_rl", threshold: float = PLATEA
 
 def compute_report(exp: Experiment) -> dict:
     """Every number of the report: ``table_ii``, ``table_iii``, ``claims``, ``by_difficulty``,
-    ``learning_speed``, ``budget``, ``config_differences``, ``provenance``, ``ceiling``, ``plateau``."""
+    ``learning_speed``, ``budget``, ``config_differences``, ``provenance``, ``table_i``, ``choices``,
+    ``ceiling``, ``plateau``."""
     data = {
         "table_ii": table_ii(exp), "table_iii": table_iii(exp),
         "claims": [check_claim(exp, c) for c in PAPER_CLAIMS],
         "by_difficulty": by_difficulty(exp), "learning_speed": learning_speed(exp),
         "budget": budget(exp), "config_differences": config_differences(exp), "provenance": provenance(exp),
+        "table_i": paper_hyperparameters(exp), "choices": protocol_choices(exp),
     }
     data["ceiling"] = ceiling_note(exp, data)
     data["plateau"] = plateau_check(data)

@@ -16,10 +16,11 @@ import pytest
 
 from gcl.cli import main as gcl_main
 from gcl.errors import UserError
-from gcl.report import (ABLATIONS, METHODS, PAPER_ABLATION_SUCCESS, PAPER_CLAIMS, PAPER_TABLE_II, REPORT_TITLE,
-                        TABLE_II_METRICS, BootstrapConfig, Claim, bootstrap_difference_interval,
-                        bootstrap_mean_interval, ceiling_note, check_claim, compute_report, draw_environments,
-                        load_experiment, load_seed_run, method_label, relative_gain, seed_band, write_report)
+from gcl.report import (ABLATIONS, METHODS, PAPER_ABLATION_SUCCESS, PAPER_CLAIMS, PAPER_TABLE_I, PAPER_TABLE_II,
+                        PROTOCOL_CHOICES, REPORT_TITLE, TABLE_II_METRICS, BootstrapConfig, Claim,
+                        bootstrap_difference_interval, bootstrap_mean_interval, ceiling_note, check_claim,
+                        compute_report, draw_environments, load_experiment, load_seed_run, method_label,
+                        relative_gain, seed_band, write_report)
 from test_cli_train import one_error_line
 
 SEEDS = (0, 1)
@@ -135,6 +136,25 @@ def test_report_of_the_paper_experiment_writes_every_table_and_figure(experiment
     # the paper's gains follow from its successes by the relative formula
     assert [r[4] for r in rows] == ["+7.19", "+2.49", "+5.35", "–"]
     assert [r[3] for r in rows] == [f"{PAPER_ABLATION_SUCCESS[m]:.2f}" for m in ABLATIONS] + ["81.85"]
+
+
+def test_protocol_sets_the_runs_hyperparameters_beside_the_papers_and_says_how_the_others_were_chosen(report):
+    """The protocol section: the paper's Table I against the values the runs used (read from their configs, the
+    smoke fixture's overrides included), and each value the paper does not give with how it was chosen."""
+    md, text, data, _ = report
+    protocol = text.split("## Protocol (measured)", 1)[1].split("\n## ", 1)[0]
+    rows = {r["key"]: r for r in data["table_i"]}
+    assert list(rows) == [key for _, key, _ in PAPER_TABLE_I]
+    assert rows["ppo.lr"]["here"] == [3e-4] and rows["ppo.lr"]["same"]
+    assert rows["method.teacher.ppo.lr"]["here"] == [1e-4] and rows["method.teacher.ppo.epochs"]["same"]
+    assert rows["env.num_envs"]["here"] == [2] and not rows["env.num_envs"]["same"]  # the fixture's 2 envs
+    assert "| Student learning rate | `ppo.lr` | 0.0003 | 0.0003 | yes |" in protocol
+    assert "| Parallel environments | `env.num_envs` | 128 | 2 | no |" in protocol
+    choices = {c["key"]: c for c in data["choices"]}
+    assert list(choices) == [key for key, _ in PROTOCOL_CHOICES]
+    assert choices["ppo.minibatch_size"]["here"] == [12] and sorted(choices["method.epsilon"]["here"]) == [0.0, 0.5]
+    assert f"| `ppo.minibatch_size` | 12 | {dict(PROTOCOL_CHOICES)['ppo.minibatch_size']} |" in protocol
+    assert "the test split is read only by each run's final evaluation" in protocol
 
 
 def test_what_holds_states_each_ordering_from_the_numbers(loaded, report):
