@@ -598,7 +598,9 @@ PROTOCOL_CHOICES: tuple[tuple[str, str], ...] = (
     ("method.vae.checkpoint", "the real VAE's training epochs: by its reconstruction of the validation maps "
                               "(`docs/gcl.md`), which it never trains on"),
     ("env.reward.time", "validation success of CPU `smoke` runs, 2 seeds each"),
-    ("env.reward.progress_distance", "validation success of CPU `smoke` runs, 2 seeds each"),
+    ("env.reward.progress_distance", "from the **test** episodes of a GPU run of older code (the robot stopped "
+                                     "where the field begins); on the validation maps CPU `smoke` runs tie in "
+                                     "success and favour it in progress; not re-made there at GPU scale"),
     ("env.train_time_limit_s", "training statistics (training episodes stuck in place), no evaluation split"),
     ("ppo.minibatch_size", "**test** success of three `fast` runs of older code (2026-12-12): a choice made "
                            "on the test split, not yet re-made on the validation maps"),
