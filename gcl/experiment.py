@@ -441,6 +441,8 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
             evaluations, compilation) overlaps another's GPU work; the methods with an antagonist
             start first (:func:`launch_order`). A method's arithmetic is the
             same either way; only the ``perf/`` timings of its ``metrics.csv`` tell them apart.
+            A method that fails in its worker (kept in the entry's ``failed``) does not stop the
+            others: they train on, and the command then raises its error (status ``error``).
         echo: where the progress lines go.
     """
     if workers < 1:
@@ -456,7 +458,7 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
         "argv": list(sys.argv if argv is None else argv), "started": started, "wall_s": 0.0,
         "device": device_name(), "git": _git(), "workers": workers,
         "status": "running", "trained": [], "resumed": [], "skipped": [], "finished": [], "remaining": [],
-        "set_aside": {}, "method_wall_s": {},
+        "set_aside": {}, "method_wall_s": {}, "failed": {},
     }
     record["commands"].append(entry)
 
@@ -482,10 +484,16 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
             "the methods training at their next iteration boundary" if running else
             "before the next method's training"))
 
-    def finish(job: _MethodJob) -> bool:
-        """Book a method's end; whether it finished."""
+    def finish(job: _MethodJob) -> str:
+        """Book a method's end: ``"finished"``, ``"stopped"`` (a checkpoint to resume from) or ``"failed"``."""
         del running[job.method]
-        job.collect()
+        try:
+            job.collect()
+        except UserError as exc:  # a worker's error: the other methods train on
+            entry["failed"][job.method] = str(exc)
+            echo(f"{labels[job.method]}: failed; the other methods go on ({exc})")
+            save()
+            return "failed"
         entry["method_wall_s"][job.method] = round(entry["method_wall_s"].get(job.method, 0.0)
                                                    + job.end - job.start, 3)
         done = method_state(exp_dir, job.method, spec.seeds) == "finished"
@@ -496,7 +504,7 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
         if job.stop_signal is not None:
             stop.setdefault("signal", int(job.stop_signal))
         save()
-        return done
+        return "finished" if done else "stopped"
 
     handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     echo(f"experiment {spec.name}: {exp_dir} ({len(spec.methods)} methods x {len(spec.seeds)} seeds "
@@ -512,7 +520,7 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
                 continue
             while len(running) >= workers and status == "done":  # wait for a free worker
                 for job in _wait_any(list(running.values())):
-                    if not finish(job) and "signal" not in stop:
+                    if finish(job) == "stopped" and "signal" not in stop:
                         status = "time limit"  # stopped at the deadline
             if "signal" in stop or status != "done" or (
                     _deadline_passed(deadline) and (entry["trained"] or entry["resumed"])):
@@ -534,10 +542,14 @@ def run_experiment(spec: ExperimentSpec, exp_dir: str | os.PathLike, *, deadline
                                          deadline, in_worker=workers > 1, cancelled=lambda: "signal" in stop)
         while running:
             for job in _wait_any(list(running.values())):
-                if not finish(job) and "signal" not in stop:
+                if finish(job) == "stopped" and "signal" not in stop:
                     status = "time limit"
         if "signal" in stop:
             status = "signal"
+        if entry["failed"]:
+            raise UserError("; ".join(entry["failed"].values())
+                            + ("" if len(entry["failed"]) == len(entry["trained"]) + len(entry["resumed"]) else
+                               " (the other methods trained on)"))
     except BaseException:
         for job in running.values():
             job.send_signal(signal.SIGTERM)

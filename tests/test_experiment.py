@@ -196,22 +196,33 @@ def test_with_workers_the_methods_with_an_antagonist_start_first(taskset_path):
                                             "base_rl", "manual_cl"]
 
 
-def test_a_method_that_fails_in_its_worker_stops_the_experiment_with_its_error(taskset_path, tmp_path, capsys):
+def test_a_method_that_fails_in_its_worker_leaves_the_others_training_and_ends_with_its_error(
+        taskset_path, tmp_path, capsys):
     exp = tmp_path / "exp"
-    argv = ["experiment", "paper", "--preset", "smoke", "--seed-list", "0", "--methods", "base_rl", "--out", str(exp),
-            *tiny(taskset_path)]
-    assert gcl_main([*argv, "--time-limit-s", "0"]) == 0  # in this process: one iteration and a checkpoint
+    argv = ["experiment", "paper", "--preset", "smoke", "--seed-list", "0", "--methods", "base_rl,manual_cl",
+            "--out", str(exp), *tiny(taskset_path)]
+    assert gcl_main([*argv, "--time-limit-s", "0"]) == 0  # in this process: base_rl's first iteration, a checkpoint
+    assert not (exp / "manual_cl").exists()
     argv += ["--workers", "2"]
     checkpoint = exp / "base_rl" / "s0" / "checkpoints" / "last.pt"
     checkpoint.write_bytes(b"not a checkpoint")
     assert gcl_main(argv) == 2
-    message = one_error_line(capsys)
+    captured = capsys.readouterr()
+    errors = captured.err.strip().splitlines()
+    assert len(errors) == 1 and errors[0].startswith("gcl: error: ")
+    message = errors[0]
     assert "method base_rl failed in its worker (exit status 1)" in message and "logs/base_rl.log" in message
+    assert str(checkpoint) in message and message.endswith("(the other methods trained on)")
+    assert "[1/2] base_rl: failed; the other methods go on" in captured.out
+    assert "[2/2] manual_cl: finished" in captured.out
     log = (exp / "logs" / "base_rl.log").read_text()
     assert "Traceback (most recent call last)" in log and "lost sys.stderr" not in log  # the worker's own error
-    assert str(checkpoint) in log.strip().splitlines()[-1] and str(checkpoint) in message
+    assert str(checkpoint) in log.strip().splitlines()[-1]
     assert checkpoint.read_bytes() == b"not a checkpoint"  # nothing overwritten
-    assert record(exp)["commands"][1]["status"] == "error"
+    second = record(exp)["commands"][1]
+    assert second["status"] == "error" and list(second["failed"]) == ["base_rl"]
+    assert second["finished"] == ["manual_cl"] and second["remaining"] == ["base_rl"]
+    assert (exp / "manual_cl" / "s0" / "eval" / "test.json").is_file()
 
 
 @pytest.mark.parametrize("args, message", [
