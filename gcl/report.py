@@ -578,16 +578,20 @@ def config_differences(exp: Experiment) -> dict[str, dict[str, list]]:
     return out
 
 
+def config_values(exp: Experiment, keys: Iterable[str]) -> dict[str, list]:
+    """Each dotted config key -> the distinct values the runs that have it used, in run order."""
+    flat = [_flatten(r.config) for r in exp.all_runs()]
+    return {key: _unique(f.get(key) for f in flat) for key in keys}
+
+
 def paper_hyperparameters(exp: Experiment) -> list[dict[str, Any]]:
     """Each row of :data:`PAPER_TABLE_I` against the runs: ``name``, ``key``, ``paper`` and ``here`` (the
     distinct values the runs that have the key used), ``same`` (every one equals the paper's)."""
-    flat = [_flatten(r.config) for r in exp.all_runs()]
-    rows = []
-    for name, key, paper in PAPER_TABLE_I:
-        here = _unique(f.get(key) for f in flat)
-        rows.append({"name": name, "key": key, "paper": paper, "here": here,
-                     "same": bool(here) and all(isinstance(v, (int, float)) and math.isclose(v, paper) for v in here)})
-    return rows
+    values = config_values(exp, (key for _, key, _ in PAPER_TABLE_I))
+    return [{"name": name, "key": key, "paper": paper, "here": values[key],
+             "same": bool(values[key]) and all(isinstance(v, (int, float)) and math.isclose(v, paper)
+                                               for v in values[key])}
+            for name, key, paper in PAPER_TABLE_I]
 
 
 #: how the values that neither the paper gives nor the design fixes were chosen (config key, how), for the
@@ -611,8 +615,8 @@ PROTOCOL_CHOICES: tuple[tuple[str, str], ...] = (
 
 def protocol_choices(exp: Experiment) -> list[dict[str, Any]]:
     """:data:`PROTOCOL_CHOICES` with the values the runs used: ``key``, ``here`` (distinct values), ``how``."""
-    flat = [_flatten(r.config) for r in exp.all_runs()]
-    return [{"key": key, "here": _unique(f.get(key) for f in flat), "how": how} for key, how in PROTOCOL_CHOICES]
+    values = config_values(exp, (key for key, _ in PROTOCOL_CHOICES))
+    return [{"key": key, "here": values[key], "how": how} for key, how in PROTOCOL_CHOICES]
 
 
 # ------------------------------------------------------------- provenance
