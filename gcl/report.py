@@ -560,11 +560,17 @@ def _flatten(d: Mapping, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _flat_configs(exp: Experiment, skip: Iterable[str] = ()) -> dict[tuple[str, int], dict[str, Any]]:
+    """Each run's config as dotted keys, its top-level ``skip`` sections left out: ``(method, seed)`` -> keys."""
+    skip = set(skip)
+    return {(r.method, r.seed): _flatten({k: v for k, v in r.config.items() if k not in skip})
+            for r in exp.all_runs()}
+
+
 def config_differences(exp: Experiment) -> dict[str, dict[str, list]]:
     """Config keys outside ``method`` (and the run's own name, seed and logger) whose value differs
     between runs: key -> method -> the values its runs used. Empty when every method trained alike."""
-    flat = {(r.method, r.seed): _flatten({k: v for k, v in r.config.items() if k not in _RUN_KEYS})
-            for r in exp.all_runs()}
+    flat = _flat_configs(exp, skip=_RUN_KEYS)
     keys = sorted({k for f in flat.values() for k in f})
     out = {}
     for key in keys:
@@ -580,7 +586,7 @@ def config_differences(exp: Experiment) -> dict[str, dict[str, list]]:
 
 def config_values(exp: Experiment, keys: Iterable[str]) -> dict[str, list]:
     """Each dotted config key -> the distinct values the runs that have it used, in run order."""
-    flat = [_flatten(r.config) for r in exp.all_runs()]
+    flat = _flat_configs(exp).values()
     return {key: _unique(f.get(key) for f in flat) for key in keys}
 
 
