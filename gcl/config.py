@@ -141,6 +141,10 @@ class TrainerConfig:
         snapshot_tasks: tasks per picture at 25/50/75/100% of training.
         progress_bar: show a tqdm bar.
         torch_threads: ``torch.set_num_threads``; ``None`` leaves torch's default.
+        overlap_curriculum: run the curricula's update (teachers' PPO updates, decodes, the restarts
+            of the envs given new tasks) in a second thread while the agents' PPO updates run, from
+            the second iteration of a process on (when every CUDA graph of the updates is captured).
+            The two touch no common state, so what is computed does not change.
     """
 
     iterations: int = setting(100, ge=1)
@@ -154,6 +158,7 @@ class TrainerConfig:
     snapshot_tasks: int = setting(16, ge=1)
     progress_bar: bool = True
     torch_threads: int | None = setting(None, ge=1)
+    overlap_curriculum: bool = False
 
     def __post_init__(self):
         check_fields(self)

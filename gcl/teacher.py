@@ -150,7 +150,15 @@ class Teacher:
             td["action"] = torch.zeros(0, self.latent_dim, device=self.device)
             td["action_log_prob"] = torch.zeros(0, device=self.device)
             return td
-        return self.agent.actor(td).select("observation", "action", "action_log_prob")
+        # a draw of the policy's distribution, as the actor's own sampling draws it (``rsample`` where the
+        # distribution has one), without reading TorchRL's process-wide interaction type: a loss's forward
+        # sets that to deterministic, and the curriculum may run beside the agents' updates
+        # (``trainer.overlap_curriculum``)
+        dist = self.agent.actor.get_dist(td)
+        action = dist.rsample() if dist.has_rsample else dist.sample()
+        td["action"] = action
+        td["action_log_prob"] = dist.log_prob(action)
+        return td
 
     def add_transitions(self, acted: TensorDictBase, regret: torch.Tensor, next_observation: torch.Tensor) -> None:
         """Store completed teacher steps: ``acted`` from :meth:`act`, their ``regret [k]`` and next observation."""

@@ -39,6 +39,10 @@ building its curriculum and networks, its curriculum's updates). So a seed train
 alone: on the CPU a 2-seed run gives each seed the metrics and weights of that seed's run
 alone, up to float rounding (``tests/test_seeds.py``).
 
+With ``trainer.overlap_curriculum`` the curricula's update (:meth:`CurriculumEnv.end_iteration`) runs in a
+second thread beside the agents' PPO updates, from a process's second iteration on; the two share no
+state, so the numbers are the same (``tests/test_seeds.py``).
+
 Schedules (the learning rate's decay, Manual CL's window) follow training progress,
 ``iteration / trainer.iterations``, i.e. env-steps: never wall time, so a method's schedule does
 not depend on the card or on its own speed.
@@ -52,6 +56,7 @@ import math
 import signal
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -193,6 +198,8 @@ class Trainer:
         self.policy = policy
         self.frames_per_batch = self.num_envs * tcfg.frames_per_env
         self._eval_envs: dict[str, Any] = {}
+        self._curriculum_thread: ThreadPoolExecutor | None = None
+        self._iterations_here = 0  # iterations of this process (the first one captures the updates' graphs)
         self.iteration, self.frames, self.wall_time = 0, 0, 0.0
         self.snapshots_done: list[float] = []
         if states is not None:
@@ -406,18 +413,28 @@ class Trainer:
         s, k = self.num_seeds, self.num_seeds * self.num_slots
         student_batch = batch[:k] if self.antagonist is not None else batch
         rows = [{f"train/{key}": v for key, v in stats.items()} for stats in episode_stats(student_batch, s)]
-        for row, stats in zip(rows, self.student.update(student_batch)):
-            row.update({f"student/{key}": v for key, v in stats.items()})
-        if self.antagonist is not None:
-            antagonist_batch = batch[k:]
-            for row, stats in zip(rows, episode_stats(antagonist_batch, s)):
-                row.update({f"antagonist/{key}": v for key, v in stats.items()})
-            for row, stats in zip(rows, self.antagonist.update(antagonist_batch)):
-                row.update({f"antagonist/{key}": v for key, v in stats.items()})
-        update_s = time.perf_counter() - start - collect_s
-        for row, logs in zip(rows, self.env.end_iteration()):
+        pending = None
+        if tcfg.overlap_curriculum and self._iterations_here > 0:
+            if self._curriculum_thread is None:
+                self._curriculum_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gcl-curriculum")
+            pending = self._curriculum_thread.submit(self._update_curricula)
+        try:
+            for row, stats in zip(rows, self.student.update(student_batch)):
+                row.update({f"student/{key}": v for key, v in stats.items()})
+            if self.antagonist is not None:
+                antagonist_batch = batch[k:]
+                for row, stats in zip(rows, episode_stats(antagonist_batch, s)):
+                    row.update({f"antagonist/{key}": v for key, v in stats.items()})
+                for row, stats in zip(rows, self.antagonist.update(antagonist_batch)):
+                    row.update({f"antagonist/{key}": v for key, v in stats.items()})
+        finally:
+            update_s = time.perf_counter() - start - collect_s
+            if pending is not None:  # the curricula finish before anything else happens (an error included)
+                wait([pending])
+        curriculum_logs, curriculum_s = self._update_curricula() if pending is None else pending.result()
+        for row, logs in zip(rows, curriculum_logs):
             row.update({key if "/" in key else f"curriculum/{key}": float(v) for key, v in logs.items()})
-        curriculum_s = time.perf_counter() - start - collect_s - update_s
+        self._iterations_here += 1
         self.iteration += 1
         self.frames += batch.numel() // s
         interval = tcfg.eval_interval
@@ -438,7 +455,16 @@ class Trainer:
         self._maybe_snapshot()
         return rows
 
+    def _update_curricula(self) -> tuple[list[dict[str, float]], float]:
+        """The curricula's update at the iteration boundary (:meth:`CurriculumEnv.end_iteration`): each seed's
+        scalars and the seconds it took."""
+        start = time.perf_counter()
+        logs = self.env.end_iteration()
+        return logs, time.perf_counter() - start
+
     def close(self) -> None:
+        if self._curriculum_thread is not None:
+            self._curriculum_thread.shutdown()
         for logger in self.loggers:
             logger.close()
         self.base_env.close()

@@ -127,3 +127,28 @@ def test_episode_stats_are_per_seed():
     assert stats[0]["return"] == 0.0 and stats[1]["return"] == pytest.approx((4 + 5 + 7) / 3)
     nxt["done"] = torch.zeros_like(done)
     assert np.isnan(episode_stats(TensorDict({"next": nxt}, [4, 2]), 2)[0]["return"])
+
+
+def test_the_curriculum_beside_the_update_computes_the_same(taskset_path, tmp_path):
+    """``trainer.overlap_curriculum``: the curricula's update in a second thread while the agents' PPO updates
+    run changes nothing but time: the same metrics, the same weights (student, antagonist, teachers), bit for bit."""
+    common = [f"env.taskset={taskset_path}", "method=gcl", "trainer.iterations=4", "seeds=[0,1]"]
+    train([*common, f"run_dir={tmp_path / 'serial'}"])
+    overlapped = train([*common, "trainer.overlap_curriculum=true", f"run_dir={tmp_path / 'overlap'}"])
+    assert overlapped._curriculum_thread is not None  # the thread did run (from the second iteration on)
+    for seed in (0, 1):
+        serial, overlap = (rows_of(tmp_path / run / f"s{seed}" / "metrics.csv") for run in ("serial", "overlap"))
+        assert len(serial) == len(overlap) == 4
+        for a, b in zip(serial, overlap):
+            assert {k: v for k, v in a.items() if not k.startswith("perf/")} == \
+                   {k: v for k, v in b.items() if not k.startswith("perf/")}
+        a, b = (torch.load(tmp_path / run / f"s{seed}" / "checkpoints" / "last.pt", weights_only=False)
+                for run in ("serial", "overlap"))
+        for agent in ("student", "antagonist"):
+            for part in ("actor", "critic"):
+                for key, value in a[agent][part].items():
+                    assert torch.equal(value, b[agent][part][key]), (agent, part, key)
+        teacher_a = a["env"]["curriculum"]["sampler"]["generated"]["teacher"]["agent"]
+        teacher_b = b["env"]["curriculum"]["sampler"]["generated"]["teacher"]["agent"]
+        for key, value in teacher_a["actor"].items():
+            assert torch.equal(value, teacher_b["actor"][key]), key
