@@ -82,6 +82,9 @@ REPO_ROOT = checkout_root()
 #: fractions of training at which pictures of the tasks being trained on are saved
 SNAPSHOT_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
+#: Python's thread switch interval (s) while the curriculum runs beside the update (``trainer.overlap_curriculum``)
+OVERLAP_SWITCH_INTERVAL_S = 0.001
+
 #: the file in a batched run's directory naming its seeds' run directories
 BATCH_FILE = "seeds.json"
 
@@ -417,6 +420,10 @@ class Trainer:
         if tcfg.overlap_curriculum and self._iterations_here > 0:
             if self._curriculum_thread is None:
                 self._curriculum_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gcl-curriculum")
+                # the update's thread takes the GIL back after every replay of its minibatch step: let it wait
+                # at most 1 ms (Python's default switch interval is 5 ms) while the curriculum's thread runs
+                self._switch_interval = sys.getswitchinterval()
+                sys.setswitchinterval(min(self._switch_interval, OVERLAP_SWITCH_INTERVAL_S))
             pending = self._curriculum_thread.submit(self._update_curricula)
         try:
             for row, stats in zip(rows, self.student.update(student_batch)):
@@ -465,6 +472,7 @@ class Trainer:
     def close(self) -> None:
         if self._curriculum_thread is not None:
             self._curriculum_thread.shutdown()
+            sys.setswitchinterval(self._switch_interval)
         for logger in self.loggers:
             logger.close()
         self.base_env.close()
