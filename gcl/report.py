@@ -608,12 +608,15 @@ PROTOCOL_CHOICES: tuple[tuple[str, str], ...] = (
     ("method.vae.checkpoint", "the real VAE's training epochs: by its reconstruction of the validation maps "
                               "(`docs/gcl.md`), which it never trains on"),
     ("env.reward.time", "validation success of CPU `smoke` runs, 2 seeds each"),
-    ("env.reward.progress_distance", "from the **test** episodes of a GPU run of older code (the robot stopped "
-                                     "where the field begins); on the validation maps CPU `smoke` runs tie in "
-                                     "success and favour it in progress; not re-made there at GPU scale"),
+    ("env.reward.progress_distance", "first from the **test** episodes of a GPU run of older code (the robot "
+                                     "stopped where the field begins); on the validation maps it ties with the "
+                                     "straight line (Base RL `fast`, 3 seeds, 40 iterations: 87.3% validation "
+                                     "success each; CPU `smoke` runs tie too), so it is kept for its reason, a "
+                                     "potential without that trap, not for a measured gain"),
     ("env.train_time_limit_s", "training statistics (training episodes stuck in place), no evaluation split"),
-    ("ppo.minibatch_size", "**test** success of three `fast` runs of older code (2026-12-12): a choice made "
-                           "on the test split, not yet re-made on the validation maps"),
+    ("ppo.minibatch_size", "validation success of Base RL `fast`, 3 seeds, 40 iterations: 87.3% with 4096 "
+                           "against 66.7% with 16384 (first picked on test success of older code, 2026-12-12; "
+                           "the validation maps give the same answer)"),
     ("trainer.iterations", "the GPU time the experiment had; checked against Base RL's validation plateau "
                            "(above)"),
 )
