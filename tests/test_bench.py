@@ -142,3 +142,25 @@ def test_ppo_update_benchmark_times_a_real_update_per_seed_count(capsys, load_sc
     rows = json.loads(capsys.readouterr().out)["rows"]
     assert [r["seeds"] for r in rows] == [1, 2]
     assert all(r["gradient_steps"] == 2 and r["update_s"] > 0 and r["transitions_per_s"] > 0 for r in rows)
+
+
+def test_ppo_update_benchmark_times_the_step_under_bf16_autocast(capsys, load_script):
+    script = load_script("benchmarks/ppo_update.py")
+    assert script.main(["--seeds", "1", "--envs", "4", "--steps", "4", "--minibatch", "8", "--epochs", "1",
+                        "--reps", "1", "--device", "cpu", "--autocast", "bf16", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["autocast"] == "bf16" and out["rows"][0]["gradient_steps"] == 2
+    # the step really runs in bfloat16: the networks' matrix products inside it return bfloat16
+    from gcl.models import SeedLinear
+
+    device = torch.device("cpu")
+    actor, critic = script.make_agent_modules(script.ModelConfig(), script.BarnSpecs(4, device))
+    agent = script.AutocastPPOAgent(actor, critic, script.PPOConfig(minibatch_size=8, epochs=1), dtype=torch.bfloat16)
+    batch = script.random_batch(actor, 4, 4, device, torch.Generator().manual_seed(0))
+    dtypes = []
+    hooks = [m.register_forward_hook(lambda m, i, o: dtypes.append(o.dtype))
+             for m in critic.modules() if isinstance(m, SeedLinear)]
+    agent.update(batch)
+    for hook in hooks:
+        hook.remove()
+    assert torch.bfloat16 in dtypes
