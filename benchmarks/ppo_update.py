@@ -13,10 +13,9 @@ actions from the actor, and times ``--reps`` calls of ``PPOAgent.update`` after 
 (the CUDA-graph capture, with ``--cudagraphs``, happens there). The defaults are the ``fast``
 preset's batch (2048 envs x 32 steps per seed, minibatches of 4096, 5 epochs: 80 gradient steps).
 
-Two backend switches that are not part of the package can be timed: ``--autocast bf16`` runs the
-whole minibatch step (forward, backward, clip, Adam) under ``torch.autocast`` in bfloat16 (a change of
-the arithmetic: a learning check must come before any such default), ``--cudnn-benchmark`` turns on
-cuDNN's autotuner.
+Two backend switches can be timed: ``--autocast bf16`` runs the minibatch step's loss (and so its
+backward) under ``torch.autocast`` in bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of
+``gcl train``; a change of the arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner.
 
 Columns: seconds per update, milliseconds per gradient step, and the update's rate in transitions
 per second (``S * envs * steps / seconds``); ``x S=first`` is a row's rate over the first row's.
@@ -35,13 +34,11 @@ from torchrl.data import Bounded, Composite, Unbounded
 
 from barn_nav.sim.config import SimConfig
 from gcl.models import CONV_IMPLS, ModelConfig, make_agent_modules
-from gcl.ppo import PPOAgent, PPOConfig
+from gcl.ppo import AUTOCAST_DTYPES, PPOAgent, PPOConfig
 
 SIM = SimConfig()  # the env's defaults: beams, lidar range (m), action bounds (m/s, rad/s)
 NUM_BEAMS, MAX_RANGE = SIM.num_beams, SIM.max_range
 LOW, HIGH = torch.tensor([SIM.v_min, -SIM.w_max]), torch.tensor([SIM.v_max, SIM.w_max])
-#: ``--autocast`` choices and their torch dtypes
-AUTOCAST_DTYPES = {"none": None, "bf16": "bfloat16"}
 
 
 class BarnSpecs:
@@ -78,29 +75,15 @@ def random_batch(actor, n: int, steps: int, device: torch.device, gen: torch.Gen
     return batch
 
 
-class AutocastPPOAgent(PPOAgent):
-    """A :class:`PPOAgent` whose minibatch step runs under ``torch.autocast`` (``dtype``)."""
-
-    def __init__(self, *args, dtype: torch.dtype, **kwargs):
-        self.dtype = dtype
-        super().__init__(*args, **kwargs)
-
-    def _step(self, minibatch):
-        with torch.autocast(self.params[0].device.type, dtype=self.dtype):
-            return super()._step(minibatch)
-
-
 def time_update(seeds: int, args, device: torch.device) -> dict:
     n = seeds * args.envs
     torch.manual_seed(0)
     initialisers = [torch.random.fork_rng] * seeds if seeds > 1 else None
     actor, critic = make_agent_modules(ModelConfig(conv_impl=args.conv_impl), BarnSpecs(n, device), initialisers)
     actor, critic = actor.to(device), critic.to(device)
-    agent_class, extra = PPOAgent, {}
-    if args.autocast != "none":
-        agent_class, extra = AutocastPPOAgent, {"dtype": getattr(torch, AUTOCAST_DTYPES[args.autocast])}
-    agent = agent_class(actor, critic, PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs),
-                        seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs, **extra)
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs),
+                     seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs,
+                     autocast=None if args.autocast == "none" else args.autocast)
     gen = torch.Generator(device=device).manual_seed(0)
     batch = random_batch(actor, n, args.steps, device, gen)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -131,8 +114,8 @@ def main(argv=None) -> int:
     parser.add_argument("--cudagraphs", action="store_true", help="the minibatch step as a CUDA graph (GPU only)")
     parser.add_argument("--conv-impl", choices=CONV_IMPLS, default=ModelConfig.conv_impl,
                         help="model.conv_impl: grouped conv1d or batched matmuls of the windows")
-    parser.add_argument("--autocast", choices=AUTOCAST_DTYPES, default="none",
-                        help="the minibatch step under torch.autocast in this dtype")
+    parser.add_argument("--autocast", choices=["none", *AUTOCAST_DTYPES], default="none",
+                        help="the minibatch step under torch.autocast in this dtype (compile.autocast)")
     parser.add_argument("--cudnn-benchmark", action="store_true", help="torch.backends.cudnn.benchmark = True")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)

@@ -65,7 +65,7 @@ from gcl.curriculum.methods import MethodConfig
 from gcl.errors import UserError
 from gcl.logging import LoggerConfig
 from gcl.models import ModelConfig
-from gcl.ppo import PPOConfig
+from gcl.ppo import AUTOCAST_DTYPES, PPOConfig
 from gcl.resources import config_path
 from gcl.vae import VAEConfig, VAETrainConfig
 
@@ -177,6 +177,9 @@ class CompileConfig:
         backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
         cudagraphs: replay the collector's policy as CUDA graphs (``Collector(cudagraph_policy=True)``);
             CUDA only.
+        autocast: run each agent's PPO minibatch step (forward, backward, clip, Adam) under
+            ``torch.autocast`` in this dtype (``bf16``); ``None``: float32. It changes the arithmetic
+            (the collection's policy stays float32).
     """
 
     update: bool = False
@@ -184,6 +187,7 @@ class CompileConfig:
     mode: str | None = setting(None, choices=COMPILE_MODES)
     backend: str = "inductor"
     cudagraphs: bool = False
+    autocast: str | None = setting(None, choices=tuple(AUTOCAST_DTYPES))
 
     def __post_init__(self):
         check_fields(self)

@@ -45,6 +45,8 @@ from barn_nav.sim.config import check_fields, setting
 LOSS_KEYS: tuple[str, ...] = ("loss_objective", "loss_critic", "loss_entropy")
 #: other ClipPPOLoss outputs averaged into the training scalars
 EXTRA_KEYS: tuple[str, ...] = ("entropy", "clip_fraction", "kl_approx")
+#: ``autocast`` names of :class:`PPOAgent` (``compile.autocast``) and their dtypes
+AUTOCAST_DTYPES: dict[str, torch.dtype] = {"bf16": torch.bfloat16}
 
 
 class TrainingDiverged(RuntimeError):
@@ -136,10 +138,12 @@ class PPOAgent:
             ``compile_with_warmup``).
         cudagraphs: replay the minibatch step as a CUDA graph (CUDA only; Adam is then capturable,
             its learning rate a device tensor).
+        autocast: a key of :data:`AUTOCAST_DTYPES` (``"bf16"``): the minibatch step runs under
+            ``torch.autocast`` in that dtype (the parameters and Adam's state stay float32); ``None``: float32.
     """
 
     def __init__(self, actor, critic, cfg: PPOConfig = PPOConfig(), seeds: Sequence[int] = (0,), name: str = "agent",
-                 compile=None, cudagraphs: bool = False):
+                 compile=None, cudagraphs: bool = False, autocast: str | None = None):
         self.cfg = cfg
         self.name = name
         self.seeds = [int(s) for s in seeds]
@@ -166,6 +170,9 @@ class PPOAgent:
             + [keys.advantage, keys.value_target]))
         self.params = list(self.loss.parameters())
         device = self.params[0].device
+        if autocast is not None and autocast not in AUTOCAST_DTYPES:
+            raise ValueError(f"autocast must be one of {', '.join(AUTOCAST_DTYPES)} or None, got {autocast!r}")
+        self.autocast = None if autocast is None else (device.type, AUTOCAST_DTYPES[autocast])
         cudagraphs = bool(cudagraphs) and device.type == "cuda"
         # Adam's fused kernel updates every parameter in one launch per step and reads nothing on the host
         lr = torch.tensor(self.cfg.lr, device=device) if cudagraphs else self.cfg.lr
@@ -311,7 +318,11 @@ class PPOAgent:
         per seed (in a tensordict, the output ``CudaGraphModule`` captures)."""
         s = self.num_seeds
         self.optimizer.zero_grad(set_to_none=True)
-        out = self.loss(minibatch)
+        if self.autocast is not None:
+            with torch.autocast(self.autocast[0], dtype=self.autocast[1]):
+                out = self.loss(minibatch)
+        else:
+            out = self.loss(minibatch)
         terms = {key: out[key].reshape(s, -1).mean(1) for key in LOSS_KEYS if key in out.keys()}  # [S] each
         if self.entropy_bonus:
             entropy = self.loss.sample_entropy.reshape(s, -1).mean(1)

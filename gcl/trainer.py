@@ -185,7 +185,7 @@ class Trainer:
         self.env = CurriculumEnv(self.base_env, self.curricula, self.rngs)
         compiling = cfg.compile
         agent_kwargs = {"compile": compiling.torch_compile_kwargs() if compiling.update else None,
-                        "cudagraphs": compiling.cudagraphs}
+                        "cudagraphs": compiling.cudagraphs, "autocast": compiling.autocast}
         initialisers = [rng.active for rng in self.rngs]
         self.student = PPOAgent(*make_agent_modules(cfg.model, self.base_env, initialisers), cfg.ppo,
                                 seeds=self.seeds, name="student", **agent_kwargs)

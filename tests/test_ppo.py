@@ -155,6 +155,29 @@ def test_compiled_update_matches_the_eager_one():
         torch.testing.assert_close(pa, pb, rtol=1e-4, atol=1e-6)
 
 
+def test_a_bf16_autocast_step_runs_its_products_in_bf16_and_keeps_float32_weights():
+    from gcl.models import SeedLinear
+
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=1), autocast="bf16")
+    batch = one_step_batch(actor, torch.Generator().manual_seed(0))
+    before = [p.detach().clone() for p in agent.loss.parameters()]
+    dtypes = []
+    hooks = [m.register_forward_hook(lambda m, i, o: dtypes.append(o.dtype))
+             for m in (*actor.modules(), *critic.modules()) if isinstance(m, SeedLinear)]
+    (stats,) = agent.update(batch)
+    for hook in hooks:
+        hook.remove()
+    # the critic's pass of GAE (outside the step) runs in float32, the step's products in bfloat16
+    assert torch.bfloat16 in dtypes and torch.float32 in dtypes
+    assert all(p.dtype == torch.float32 for p in agent.loss.parameters())
+    assert any(not torch.equal(a, p) for a, p in zip(before, agent.loss.parameters()))
+    assert all(torch.isfinite(torch.tensor(v)) for v in stats.values())
+    with pytest.raises(ValueError, match="autocast must be one of bf16"):
+        PPOAgent(actor, critic, PPOConfig(), autocast="fp8")
+
+
 def test_minibatches_carry_only_what_the_loss_reads():
     torch.manual_seed(0)
     actor, critic = make_agent_modules(SMALL, Specs)
