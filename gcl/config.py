@@ -177,9 +177,9 @@ class CompileConfig:
         backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
         cudagraphs: replay the collector's policy as CUDA graphs (``Collector(cudagraph_policy=True)``);
             CUDA only.
-        autocast: run each agent's PPO minibatch step (forward, backward, clip, Adam) under
-            ``torch.autocast`` in this dtype (``bf16``); ``None``: float32. It changes the arithmetic
-            (the collection's policy stays float32).
+        autocast: run each agent's PPO minibatch loss (and so its backward) under ``torch.autocast`` in
+            this dtype (``bf16``); ``None``: float32. Parameters, Adam and the collection's policy stay
+            float32. It changes the arithmetic.
     """
 
     update: bool = False

@@ -138,8 +138,9 @@ class PPOAgent:
             ``compile_with_warmup``).
         cudagraphs: replay the minibatch step as a CUDA graph (CUDA only; Adam is then capturable,
             its learning rate a device tensor).
-        autocast: a key of :data:`AUTOCAST_DTYPES` (``"bf16"``): the minibatch step runs under
-            ``torch.autocast`` in that dtype (the parameters and Adam's state stay float32); ``None``: float32.
+        autocast: a key of :data:`AUTOCAST_DTYPES` (``"bf16"``): the minibatch step's loss (and so its
+            backward) runs under ``torch.autocast`` in that dtype (the gradient clip, Adam and the
+            parameters stay float32); ``None``: float32.
     """
 
     def __init__(self, actor, critic, cfg: PPOConfig = PPOConfig(), seeds: Sequence[int] = (0,), name: str = "agent",
