@@ -113,14 +113,24 @@ class SeedLinear(nn.Module):
 
     Args:
         layers: the ``S`` ``nn.Linear`` layers whose initial weights it takes.
+        float32_output: under ``torch.autocast``, compute this layer in float32 anyway (a network's
+            output layer: the action distribution's parameters and the value, from which PPO's
+            probability ratio and value loss are formed, keep full precision).
     """
 
-    def __init__(self, layers: Sequence[nn.Linear]):
+    def __init__(self, layers: Sequence[nn.Linear], float32_output: bool = False):
         super().__init__()
+        self.float32_output = float32_output
         self.weight = nn.Parameter(torch.stack([layer.weight.detach().T for layer in layers]).contiguous())
         self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]).unsqueeze(1).contiguous())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.float32_output and torch.is_autocast_enabled(x.device.type):
+            with torch.autocast(x.device.type, enabled=False):
+                return self._product(x.float())
+        return self._product(x)
+
+    def _product(self, x: torch.Tensor) -> torch.Tensor:
         if self.weight.shape[-1] == 1:
             # one output (the critic's value): a row-wise dot product. A batched matrix-vector
             # product's summation order depends on the batch count on the CPU, and a seed must
@@ -189,14 +199,17 @@ class SeedWindowConv1d(SeedConv1d):
 
 
 class SeedMLP(nn.Sequential):
-    """``S`` MLPs with tanh between their :class:`SeedLinear` layers: ``[S, n, in] -> [S, n, out]``."""
+    """``S`` MLPs with tanh between their :class:`SeedLinear` layers: ``[S, n, in] -> [S, n, out]``.
+
+    The output layer computes in float32 even under ``torch.autocast`` (``float32_output``)."""
 
     def __init__(self, per_seed: Sequence[Sequence[nn.Linear]]):
         layers: list[nn.Module] = []
-        for depth, stacked in enumerate(zip(*per_seed)):
+        stacks = list(zip(*per_seed))
+        for depth, stacked in enumerate(stacks):
             if depth:
                 layers.append(nn.Tanh())
-            layers.append(SeedLinear(stacked))
+            layers.append(SeedLinear(stacked, float32_output=depth == len(stacks) - 1))
         super().__init__(*layers)
 
 

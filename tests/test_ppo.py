@@ -163,14 +163,18 @@ def test_a_bf16_autocast_step_runs_its_products_in_bf16_and_keeps_float32_weight
     agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=16, epochs=1), autocast="bf16")
     batch = one_step_batch(actor, torch.Generator().manual_seed(0))
     before = [p.detach().clone() for p in agent.loss.parameters()]
-    dtypes = []
-    hooks = [m.register_forward_hook(lambda m, i, o: dtypes.append(o.dtype))
-             for m in (*actor.modules(), *critic.modules()) if isinstance(m, SeedLinear)]
+    dtypes, output_dtypes = [], []
+    layers = [m for m in (*actor.modules(), *critic.modules()) if isinstance(m, SeedLinear)]
+    hooks = [m.register_forward_hook(lambda m, i, o: (output_dtypes if m.float32_output else dtypes).append(o.dtype))
+             for m in layers]
     (stats,) = agent.update(batch)
     for hook in hooks:
         hook.remove()
-    # the critic's pass of GAE (outside the step) runs in float32, the step's products in bfloat16
+    # the critic's pass of GAE (outside the step) runs in float32, the step's hidden products in
+    # bfloat16; each network's output layer (distribution parameters, value) stays float32
+    assert sum(m.float32_output for m in layers) == 2
     assert torch.bfloat16 in dtypes and torch.float32 in dtypes
+    assert set(output_dtypes) == {torch.float32}
     assert all(p.dtype == torch.float32 for p in agent.loss.parameters())
     assert any(not torch.equal(a, p) for a, p in zip(before, agent.loss.parameters()))
     assert all(torch.isfinite(torch.tensor(v)) for v in stats.values())

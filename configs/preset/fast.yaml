@@ -12,6 +12,7 @@ trainer:
   frames_per_env: 32
   eval_interval: 25
   checkpoint_interval: 25
+  overlap_curriculum: true  # the curricula's update beside the agents' PPO updates (same arithmetic, tested)
 ppo:
   minibatch_size: 4096   # 16 minibatches x 5 epochs = 80 gradient steps per 65 k-transition batch
   anneal_lr: true
@@ -20,3 +21,4 @@ method:
     path_length_interval: 4  # the curriculum log's path lengths (host, ~3.5 ms a task) every 4th iteration
 compile:
   cudagraphs: true       # the policy's network and the PPO minibatch step replayed as CUDA graphs
+  autocast: bf16         # the PPO minibatch loss's hidden layers in bfloat16 (learning check: docs/training.md)
