@@ -320,7 +320,8 @@ class PPOAgent:
         s = self.num_seeds
         self.optimizer.zero_grad(set_to_none=True)
         if self.autocast is not None:
-            with torch.autocast(self.autocast[0], dtype=self.autocast[1]):
+            # no cast cache: under a captured CUDA graph every replay must cast the current weights
+            with torch.autocast(self.autocast[0], dtype=self.autocast[1], cache_enabled=False):
                 out = self.loss(minibatch)
         else:
             out = self.loss(minibatch)
