@@ -59,6 +59,16 @@ def test_a_sweep_runs_one_run_per_job(capsys, tmp_path, taskset_path):
     assert (sweep / "multirun.yaml").is_file()
 
 
+def test_a_batched_run_prints_each_seeds_results(capsys, tmp_path, taskset_path):
+    assert gcl_main(["train", *TINY, "seeds=[0,1]", "trainer.iterations=1",
+                     f"env.taskset={taskset_path}", f"run_dir={tmp_path / 'batch'}"]) == 0
+    out = capsys.readouterr().out
+    for seed in (0, 1):
+        run = tmp_path / "batch" / f"s{seed}"
+        assert f"run directory: {run}" in out and f"test eval:  {run / 'eval' / 'test.md'}" in out
+    assert out.count("BARN score") == 2
+
+
 def test_existing_run_dir_exits_2(capsys, tmp_path, taskset_path):
     (tmp_path / "taken").mkdir()
     assert gcl_main(["train", *TINY, f"env.taskset={taskset_path}", f"run_dir={tmp_path / 'taken'}"]) == 2

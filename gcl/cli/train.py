@@ -41,16 +41,17 @@ def run_training(cfg: DictConfig) -> int:
         scalars = trainer.train()
     finally:
         trainer.close()
-    run = trainer.run
-    print(f"\nrun directory: {run.root}")
-    print(f"  metrics:    {run.metrics}")
-    print(f"  checkpoint: {run.checkpoint}")
-    if (run.eval_dir / "test.md").is_file():
-        print(f"  test eval:  {run.eval_dir / 'test.md'} (.json)")
-        print(f"    success {scalars['test/success_rate']:.1f}%  progress {scalars['test/progress']:.1f}%  "
-              f"BARN score {scalars['test/barn_score']:.3f}")
-    if run.media.is_dir():
-        print(f"  pictures:   {run.media}/")
+    rows = scalars if isinstance(scalars, list) else [scalars]  # a batched run: one row per seed
+    for run, row in zip(trainer.runs, rows):
+        print(f"\nrun directory: {run.root}")
+        print(f"  metrics:    {run.metrics}")
+        print(f"  checkpoint: {run.checkpoint}")
+        if (run.eval_dir / "test.md").is_file():
+            print(f"  test eval:  {run.eval_dir / 'test.md'} (.json)")
+            print(f"    success {row['test/success_rate']:.1f}%  progress {row['test/progress']:.1f}%  "
+                  f"BARN score {row['test/barn_score']:.3f}")
+        if run.media.is_dir():
+            print(f"  pictures:   {run.media}/")
     if trainer._stop_signal is not None:
         print(f"interrupted at iteration {trainer.iteration}; continue with: gcl train resume={run.root}")
         return 128 + int(trainer._stop_signal)
