@@ -619,6 +619,9 @@ PROTOCOL_CHOICES: tuple[tuple[str, str], ...] = (
                            "the validation maps give the same answer)"),
     ("trainer.iterations", "the GPU time the experiment had; checked against Base RL's validation plateau "
                            "(above)"),
+    ("compile.autocast", "the GPU time (bf16: 18-24% off a 5-seed iteration); validation success of Base RL "
+                         "`fast`, 3 seeds, 40 iterations: 82.5% in bf16 against 87.3% in float32, kept by a rule "
+                         "fixed before the run (at least 80%)"),
 )
 
 

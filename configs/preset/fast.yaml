@@ -21,4 +21,5 @@ method:
     path_length_interval: 4  # the curriculum log's path lengths (host, ~3.5 ms a task) every 4th iteration
 compile:
   cudagraphs: true       # the policy's network and the PPO minibatch step replayed as CUDA graphs
-  autocast: bf16         # the PPO minibatch loss's hidden layers in bfloat16 (learning check: docs/training.md)
+  # compile.autocast=bf16 (the PPO loss's hidden layers in bfloat16) is faster for 5 batched seeds and
+  # slower for one (docs/benchmarks.md): off here, on in the paper experiment's command
