@@ -27,6 +27,7 @@ the GCL teacher.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
@@ -319,11 +320,10 @@ class PPOAgent:
         per seed (in a tensordict, the output ``CudaGraphModule`` captures)."""
         s = self.num_seeds
         self.optimizer.zero_grad(set_to_none=True)
-        if self.autocast is not None:
-            # no cast cache: under a captured CUDA graph every replay must cast the current weights
-            with torch.autocast(self.autocast[0], dtype=self.autocast[1], cache_enabled=False):
-                out = self.loss(minibatch)
-        else:
+        # no cast cache under autocast: a captured CUDA graph's every replay must cast the current weights
+        precision = (contextlib.nullcontext() if self.autocast is None else
+                     torch.autocast(self.autocast[0], dtype=self.autocast[1], cache_enabled=False))
+        with precision:
             out = self.loss(minibatch)
         terms = {key: out[key].reshape(s, -1).mean(1) for key in LOSS_KEYS if key in out.keys()}  # [S] each
         if self.entropy_bonus:

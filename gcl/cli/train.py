@@ -53,7 +53,8 @@ def run_training(cfg: DictConfig) -> int:
         if run.media.is_dir():
             print(f"  pictures:   {run.media}/")
     if trainer._stop_signal is not None:
-        print(f"interrupted at iteration {trainer.iteration}; continue with: gcl train resume={run.root}")
+        print(f"interrupted at iteration {trainer.iteration}; continue with: "
+              f"gcl train resume={(trainer.batch_dir or trainer.run).root}")
         return 128 + int(trainer._stop_signal)
     return 0
 
