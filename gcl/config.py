@@ -172,7 +172,7 @@ class CompileConfig:
     Attributes:
         update: compile each agent's PPO minibatch loss, and with it its backward
             (:class:`~gcl.ppo.PPOAgent` ``compile=``).
-        policy: compile the collector's policy (``Collector(compile_policy=...)``).
+        policy: compile the collector's policy (``Collector(compile_policy=...)``); not with ``cudagraphs``.
         mode: ``torch.compile`` mode (``None``: torch's default; ``"reduce-overhead"`` adds CUDA graphs).
         backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
         cudagraphs: replay the collector's policy as CUDA graphs (``Collector(cudagraph_policy=True)``);
@@ -194,6 +194,10 @@ class CompileConfig:
         backends = torch.compiler.list_backends(exclude_tags=())
         if self.backend not in backends:
             raise SettingError("backend", self.backend, f"must be one of {', '.join(backends)}")
+        if self.policy and self.cudagraphs:  # the compiled policy under CUDA-graph capture: NaN log-probs
+            raise SettingError("policy", self.policy, "cannot be combined with compile.cudagraphs=true (the compiled "
+                               "policy replayed as a CUDA graph gave a NaN PPO loss on an H200, docs/training.md); "
+                               "choose one")
 
     def torch_compile_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of ``torch.compile``."""

@@ -19,9 +19,12 @@ as it is (``--out docs`` gives ``docs/results.md`` and ``docs/results/*.png``). 
 * Table III: each ablation's test success and GCL's relative gain over it,
   ``100 (GCL / ablation - 1)`` %, the paper's formula (its gains follow from its successes).
 * "What holds here": each of the paper's orderings (:data:`PAPER_CLAIMS`) checked on the measured
-  means, with a bootstrap interval of the difference; a note when Base RL is near the ceiling
-  (:data:`CEILING_SUCCESS`).
-* Figures: the curriculum progression (shortest path length of the tasks given, paper Fig. 4),
+  means, with a bootstrap interval of the difference; the paper's curriculum claim (GCL's tasks
+  gain obstacles over training, :data:`PAPER_TREND_CLAIM`) on the tasks the runs gave; a note when
+  Base RL is near the ceiling (:data:`CEILING_SUCCESS`); how the absolute values stand against
+  the paper's (:func:`paper_offsets`).
+* Figures: the curriculum progression (shortest path length of the tasks given, paper Fig. 4, with
+  the tasks' density and path length in the first and last quarter of training: :func:`curriculum_trend`),
   validation success (learning curves), both against student env-steps with a seed band
   (+- one std), GCL's tasks at 25/50/75/100 % of training (paper Fig. 5), and test success by
   the generator's fill probability (BARN's difficulty).
@@ -138,6 +141,14 @@ PLATEAU_RISE = 5.0
 STUDENT_STEPS = "perf/student_env_steps"
 #: the report's heading unless ``gcl report --title`` gives another
 REPORT_TITLE = "GCL on BARN: the paper's experiment reproduced"
+#: the curriculum trend compares the tasks given in this first and last share of a run's logged iterations
+TREND_SHARE = 0.25
+#: the task measures of the curriculum trend: metrics column -> its name in the report (and decimals)
+TASK_MEASURES: dict[str, tuple[str, int]] = {"curriculum/task_density": ("obstacle density", 3),
+                                             "curriculum/task_path_length": ("shortest path (m)", 2)}
+#: the paper's curriculum claim the trend checks (Sec. V-C, Fig. 5: GCL's environments gain obstacles as
+#: training goes on): this method's tasks, this measure rising from the first to the last share
+PAPER_TREND_CLAIM = ("gcl", "curriculum/task_density")
 #: the percentages of training of the task snapshots (media/tasks_<pct>.npz)
 SNAPSHOT_PERCENTS = tuple(int(round(100 * f)) for f in SNAPSHOT_FRACTIONS)
 #: most tasks per snapshot drawn in the environment figure
@@ -414,6 +425,19 @@ def table_iii(exp: Experiment) -> list[dict]:
     return rows
 
 
+def paper_offsets(t2: dict[str, dict[str, Stat]]) -> dict[str, dict[str, int]]:
+    """metric -> ``{"higher", "lower", "methods"}``: of the methods with a measured mean and a paper value in
+    Table II, how many measured above and below the paper's mean (the absolute scales, not the orderings)."""
+    out = {}
+    for k in TABLE_II_METRICS:
+        pairs = [(t2[m][k].mean, PAPER_TABLE_II[m][k][0]) for m in t2
+                 if m in PAPER_TABLE_II and k in PAPER_TABLE_II[m] and t2[m][k].n]
+        if pairs:
+            out[k] = {"higher": sum(a > b for a, b in pairs), "lower": sum(a < b for a, b in pairs),
+                      "methods": len(pairs)}
+    return out
+
+
 def paper_value(method: str, metric: str) -> float:
     """The paper's mean of ``metric`` for ``method`` (NaN where the paper has none)."""
     if method in PAPER_TABLE_II and metric in PAPER_TABLE_II[method]:
@@ -484,6 +508,54 @@ def by_difficulty(exp: Experiment, metric: str = "success_rate") -> dict[str, di
         if per_p:
             out[m] = {p: seed_stat(per_p[p]) for p in sorted(per_p, key=float)}
     return out
+
+
+def _share_means(y: np.ndarray, share: float) -> tuple[float, float]:
+    """The means of the first and the last ``share`` of ``y`` (at least one value each; NaN if empty)."""
+    if len(y) == 0:
+        return math.nan, math.nan
+    k = max(1, int(round(share * len(y))))
+    return float(y[:k].mean()), float(y[-k:].mean())
+
+
+def curriculum_trend(exp: Experiment, share: float = TREND_SHARE) -> dict[str, dict[str, dict[str, Stat]]]:
+    """How the tasks given to the student changed over training, per method that logged them.
+
+    method -> measure (a :data:`TASK_MEASURES` column) -> ``{"first", "last", "change"}``: :class:`Stat`
+    over seeds of each run's mean of the measure over the first and the last ``share`` of the iterations
+    that logged it, and of ``last - first`` (its bootstrap interval says whether the change is beyond
+    seed-to-seed variation). From :meth:`Experiment.reported`.
+    """
+    out = {}
+    for m in exp.methods:
+        per: dict[str, dict[str, Stat]] = {}
+        for key in TASK_MEASURES:
+            pairs = [_share_means(r.series(key)[1], share) for r in exp.reported(m)]
+            pairs = [(a, b) for a, b in pairs if math.isfinite(a) and math.isfinite(b)]
+            if pairs:
+                first, last = np.asarray(pairs).T
+                per[key] = {"first": seed_stat(first), "last": seed_stat(last), "change": seed_stat(last - first)}
+        if per:
+            out[m] = per
+    return out
+
+
+def check_trend_claim(trend: dict[str, dict[str, dict[str, Stat]]],
+                      claim: tuple[str, str] = PAPER_TREND_CLAIM) -> dict:
+    """The paper's curriculum claim on :func:`curriculum_trend`'s numbers: ``{"method", "measure",
+    "first", "last", "change", "verdict"}``, the verdict in the orderings' terms: ``holds`` when the
+    bootstrap interval of the mean change lies above 0, ``holds in the mean only`` when the mean rises
+    but the interval reaches 0 (or one seed), ``does not hold`` when it does not rise, ``not measured``
+    without the method's curriculum log."""
+    method, measure = claim
+    per = trend.get(method, {}).get(measure)
+    if per is None:
+        return {"method": method, "measure": measure, "first": None, "last": None, "change": None,
+                "verdict": "not measured"}
+    change = per["change"]
+    verdict = ("does not hold" if change.mean <= 0 else
+               "holds" if change.n >= 2 and change.lo > 0 else "holds in the mean only")
+    return {"method": method, "measure": measure, **per, "verdict": verdict}
 
 
 def steps_to_level(run: SeedRun, level: float, key: str = "val/success_rate") -> float:
@@ -921,6 +993,26 @@ def _claim_line(res: ClaimResult) -> str:
             f"(lead {_signed(res.advantage, d)}{interval}); {paper}.")
 
 
+def _trend_claim_line(res: dict, trend: dict[str, dict[str, dict[str, Stat]]],
+                      reference: str = "base_rl") -> str:
+    name, d = TASK_MEASURES[res["measure"]]
+    head = f"{method_label(res['method'])}'s tasks gain {name} over training"
+    if res["verdict"] == "not measured":
+        return f"- **not measured**: {head}: no run of {method_label(res['method'])} logged `{res['measure']}`."
+    first, last, change = res["first"], res["last"], res["change"]
+    share = f"{TREND_SHARE:.0%}"
+    interval = (f", 95% interval of the change [{_signed(change.lo, d)}, {_signed(change.hi, d)}]"
+                if change.n >= 2 else " (one seed: no interval)")
+    relative = f", {100.0 * change.mean / first.mean:+.1f}%" if first.mean else ""
+    ref = trend.get(reference, {}).get(res["measure"])
+    ref_text = (f"; {method_label(reference)}'s tasks (no curriculum) changed by {_signed(ref['change'].mean, d)}"
+                if ref is not None and reference != res["method"] else "")
+    return (f"- **{res['verdict']}**: {head}: mean {name} of the tasks given in the first {share} of the "
+            f"iterations {_num(first.mean, d)}, in the last {share} {_num(last.mean, d)} (change "
+            f"{_signed(change.mean, d)}{relative}{interval}, {change.n} seeds){ref_text}; the paper shows few "
+            "obstacles at 25% of training and the most at 100%.")
+
+
 def _md_header(exp: Experiment, data: dict, title: str) -> list[str]:
     prov = data["provenance"]
     lines = [f"# {title}", "",
@@ -1045,8 +1137,19 @@ def _md_what_holds(data: dict) -> list[str]:
              f"{sum(c.verdict == 'does not hold' for c in measured)} do not hold"
              + (f"; {len(claims) - len(measured)} could not be measured." if len(measured) < len(claims) else "."), ""]
     lines += [_claim_line(c) for c in claims] + [""]
+    lines += ["The paper's curriculum claim (Sec. V-C, Fig. 5: GCL's environments gain obstacles as training goes "
+              "on), checked on the tasks each run gave its student (Curriculum progression, below):", "",
+              _trend_claim_line(data["trend_claim"], data["curriculum_trend"]), ""]
     if data["ceiling"] is not None:
         lines += [data["ceiling"], ""]
+    offsets = data["paper_offsets"]
+    if offsets:
+        lines += ["The absolute values are another matter: against the paper's Table II means, "
+                  + "; ".join(f"{METRIC_NAMES[k]} is higher here for {o['higher']} and lower for {o['lower']} of "
+                              f"{o['methods']} methods" for k, o in offsets.items())
+                  + ". This simulator, its reward's scale and its episode limits are this project's "
+                  "(`docs/simulation.md`), not the paper's, so the report compares the orderings, "
+                  "not the values.", ""]
     return lines
 
 
@@ -1054,11 +1157,35 @@ def _md_image(figures: dict[str, str | None], key: str, alt: str) -> list[str]:
     return [f"![{alt}]({figures[key]})", ""] if figures.get(key) else ["(no data for this figure)", ""]
 
 
-def _md_curves(figures: dict[str, str | None]) -> list[str]:
+def _md_trend_table(trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
+    if not trend:
+        return []
+    share = f"{TREND_SHARE:.0%}"
+    header = ["Method"]
+    for key, (name, _) in TASK_MEASURES.items():
+        header += [f"{name}, first {share}", f"{name}, last {share}", f"{name}, change"]
+    rows = []
+    for m, per in trend.items():
+        row = [method_label(m)]
+        for key, (_, d) in TASK_MEASURES.items():
+            if key in per:
+                row += [_stat_cell(per[key]["first"], d, interval=False),
+                        _stat_cell(per[key]["last"], d, interval=False), _stat_cell(per[key]["change"], d)]
+            else:
+                row += ["-", "-", "-"]
+        rows.append(row)
+    return [f"The tasks given in the first and the last {share} of each run's iterations (a sample of each "
+            "iteration's tasks; real and generated together), mean ± std over seeds; the change is last − first "
+            f"[{BOOTSTRAP.level:.0%} bootstrap interval of its mean]:", "",
+            *_table(header, rows, "l" + "r" * (len(header) - 1)), ""]
+
+
+def _md_curves(figures: dict[str, str | None], trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
     return ["## Curriculum progression (paper Fig. 4)", "",
             "Mean shortest path length (m) of the tasks given to the student in each iteration (a sample of "
             f"them), a trailing mean over {SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
             "mean over seeds, band: ± one std.", "", *_md_image(figures, "curriculum", "curriculum progression"),
+            *_md_trend_table(trend),
             "## Learning curves", "",
             "Validation success (%) against student env-steps; line: mean over seeds, band: ± one std.", "",
             *_md_image(figures, "learning_curves", "learning curves")]
@@ -1139,9 +1266,9 @@ def _md_hardware(exp: Experiment, data: dict) -> list[str]:
 def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None], title: str) -> str:
     """The report's markdown from :func:`compute_report`'s ``data`` and the figures' relative links."""
     return "\n".join([*_md_header(exp, data, title), *_md_protocol(exp, data), *_md_table_ii(exp, data),
-                      *_md_table_iii(exp, data), *_md_what_holds(data), *_md_curves(figures),
-                      *_md_learning_speed(data), *_md_environments(data, figures), *_md_difficulty(data, figures),
-                      *_md_hardware(exp, data)])
+                      *_md_table_iii(exp, data), *_md_what_holds(data),
+                      *_md_curves(figures, data["curriculum_trend"]), *_md_learning_speed(data),
+                      *_md_environments(data, figures), *_md_difficulty(data, figures), *_md_hardware(exp, data)])
 
 
 def ceiling_note(exp: Experiment, data: dict, threshold: float = CEILING_SUCCESS) -> str | None:
@@ -1182,14 +1309,17 @@ def plateau_check(data: dict, method: str = "base_rl", threshold: float = PLATEA
 def compute_report(exp: Experiment) -> dict:
     """Every number of the report: ``table_ii``, ``table_iii``, ``claims``, ``by_difficulty``,
     ``learning_speed``, ``budget``, ``config_differences``, ``provenance``, ``table_i``, ``choices``,
-    ``ceiling``, ``plateau``."""
+    ``curriculum_trend``, ``trend_claim``, ``paper_offsets``, ``ceiling``, ``plateau``."""
     data = {
         "table_ii": table_ii(exp), "table_iii": table_iii(exp),
         "claims": [check_claim(exp, c) for c in PAPER_CLAIMS],
         "by_difficulty": by_difficulty(exp), "learning_speed": learning_speed(exp),
         "budget": budget(exp), "config_differences": config_differences(exp), "provenance": provenance(exp),
         "table_i": paper_hyperparameters(exp), "choices": protocol_choices(exp),
+        "curriculum_trend": curriculum_trend(exp),
     }
+    data["trend_claim"] = check_trend_claim(data["curriculum_trend"])
+    data["paper_offsets"] = paper_offsets(data["table_ii"])
     data["ceiling"] = ceiling_note(exp, data)
     data["plateau"] = plateau_check(data)
     return data

@@ -19,8 +19,9 @@ from gcl.errors import UserError
 from gcl.report import (ABLATIONS, METHODS, PAPER_ABLATION_SUCCESS, PAPER_CLAIMS, PAPER_TABLE_I, PAPER_TABLE_II,
                         PROTOCOL_CHOICES, REPORT_TITLE, TABLE_II_METRICS, BootstrapConfig, Claim,
                         bootstrap_difference_interval, bootstrap_mean_interval, ceiling_note, check_claim,
-                        compute_report, draw_environments, load_experiment, load_seed_run, method_label,
-                        relative_gain, seed_band, write_report)
+                        check_trend_claim, compute_report, curriculum_trend, draw_environments, load_experiment,
+                        load_seed_run, method_label, paper_offsets, relative_gain, seed_band, seed_stat,
+                        write_report)
 from test_cli_train import one_error_line
 
 SEEDS = (0, 1)
@@ -161,7 +162,8 @@ def test_what_holds_states_each_ordering_from_the_numbers(loaded, report):
     _, text, data, _ = report
     section = text.split("## What holds here", 1)[1].split("\n## ", 1)[0]
     bullets = [ln for ln in section.splitlines() if ln.startswith("- **")]
-    assert len(bullets) == len(PAPER_CLAIMS) == len(data["claims"])
+    assert len(bullets) == len(PAPER_CLAIMS) + 1 == len(data["claims"]) + 1  # the orderings, then the trend
+    assert bullets[-1].startswith(f"- **{data['trend_claim']['verdict']}**: GCL's tasks gain obstacle density")
     for claim, res, bullet in zip(PAPER_CLAIMS, data["claims"], bullets):
         ours = [np.mean([r.test_metric(claim.metric) for r in loaded.finished(m)]) for m in (claim.better, claim.worse)]
         lead = ours[0] - ours[1]
@@ -170,6 +172,54 @@ def test_what_holds_states_each_ordering_from_the_numbers(loaded, report):
         if res["verdict"] == "holds":
             assert res["interval"][0] > 0
         assert bullet.startswith(f"- **{res['verdict']}**: {METHODS[claim.better]} > {METHODS[claim.worse]}")
+
+
+def test_the_curriculum_trend_compares_the_first_and_last_quarter_of_the_tasks_given(loaded, report):
+    _, text, data, _ = report
+    trend = curriculum_trend(loaded)
+    assert set(trend) == set(METHODS)  # every method logs the tasks it gave
+    for m, runs in loaded.runs.items():
+        for key in ("curriculum/task_density", "curriculum/task_path_length"):
+            y = [r.series(key)[1] for r in runs]
+            k = [max(1, round(0.25 * len(v))) for v in y]
+            first = [v[:n].mean() for v, n in zip(y, k)]
+            last = [v[-n:].mean() for v, n in zip(y, k)]
+            assert trend[m][key]["first"].mean == pytest.approx(np.mean(first))
+            assert trend[m][key]["last"].mean == pytest.approx(np.mean(last))
+            assert trend[m][key]["change"].mean == pytest.approx(np.mean(last) - np.mean(first))
+    assert data["curriculum_trend"]["gcl"]["curriculum/task_density"]["change"]["mean"] == pytest.approx(
+        trend["gcl"]["curriculum/task_density"]["change"].mean)
+    rows = {r[0]: r for r in table(text, "Curriculum progression (paper Fig. 4)")}
+    assert set(rows) == set(METHODS.values())
+    assert rows["GCL"][1] == f"{trend['gcl']['curriculum/task_density']['first'].mean:.3f} ± " \
+        f"{trend['gcl']['curriculum/task_density']['first'].std:.3f}"
+
+    def claim(*changes):
+        stat = seed_stat(changes)
+        return check_trend_claim({"gcl": {"curriculum/task_density": {"first": stat, "last": stat, "change": stat}}})
+
+    assert claim(0.01, 0.02, 0.015)["verdict"] == "holds"  # every seed rose: the interval lies above 0
+    assert claim(0.05, -0.01, 0.001)["verdict"] == "holds in the mean only"
+    assert claim(0.01)["verdict"] == "holds in the mean only"  # one seed: no interval
+    assert claim(-0.01, 0.005)["verdict"] == "does not hold"
+    assert check_trend_claim({})["verdict"] == "not measured"
+
+
+def test_the_absolute_values_are_set_against_the_papers(loaded, report):
+    _, text, data, _ = report
+    t2 = compute_report(loaded)["table_ii"]
+    offsets = paper_offsets(t2)
+    measured = {k for k in TABLE_II_METRICS for m in PAPER_TABLE_II if m in t2 and t2[m][k].n}
+    assert set(offsets) == measured - {"barn_score"}  # the paper gives no BARN score
+    for k, o in offsets.items():
+        ours = {m: t2[m][k].mean for m in PAPER_TABLE_II if m in t2 and t2[m][k].n}
+        assert o["methods"] == len(ours)
+        assert o["higher"] == sum(v > PAPER_TABLE_II[m][k][0] for m, v in ours.items())
+        assert o["lower"] == sum(v < PAPER_TABLE_II[m][k][0] for m, v in ours.items())
+    assert data["paper_offsets"] == offsets
+    o = offsets["success_rate"]
+    assert (f"Task Success (%) is higher here for {o['higher']} and lower for {o['lower']} of {o['methods']} methods"
+            in text)
 
 
 def test_a_lead_is_measured_in_the_metrics_good_direction(loaded):

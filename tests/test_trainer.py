@@ -201,8 +201,10 @@ def test_compiled_update_and_policy_train_like_the_eager_run(taskset_path, tmp_p
     ("compile.mode=fastest", "invalid compile.mode='fastest': must be one of default, reduce-overhead"),
     ("compile.backend=nope", "invalid compile.backend='nope': must be one of"),
     ("compile.cudagraphs=true", "invalid compile.cudagraphs=True: needs a CUDA device; the env runs on cpu"),
+    ("compile.policy=true compile.cudagraphs=true",
+     r"invalid compile.policy=True: cannot be combined with compile.cudagraphs=true"),
 ])
 def test_bad_compile_settings_are_clear_errors_and_write_nothing(taskset_path, tmp_path, override, message):
     with pytest.raises(UserError, match=message):
-        Trainer(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", override))
+        Trainer(tiny_cfg(taskset_path, f"run_dir={tmp_path / 'run'}", *override.split()))
     assert not (tmp_path / "run").exists()
