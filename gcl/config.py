@@ -194,7 +194,7 @@ class CompileConfig:
         backends = torch.compiler.list_backends(exclude_tags=())
         if self.backend not in backends:
             raise SettingError("backend", self.backend, f"must be one of {', '.join(backends)}")
-        if self.policy and self.cudagraphs:  # the compiled policy under CUDA-graph capture: NaN log-probs
+        if self.policy and self.cudagraphs:  # the compiled policy under CUDA-graph capture: a NaN PPO loss
             raise SettingError("policy", self.policy, "cannot be combined with compile.cudagraphs=true (the compiled "
                                "policy replayed as a CUDA graph gave a NaN PPO loss on an H200, docs/training.md); "
                                "choose one")

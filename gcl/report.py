@@ -468,6 +468,14 @@ class ClaimResult:
                 "interval": [clean(v) for v in self.interval], "seeds": list(self.seeds), "verdict": self.verdict}
 
 
+def verdict(lead: float, lo: float, seeds: int) -> str:
+    """``does not hold`` when ``lead`` <= 0; ``holds`` when the lower end ``lo`` of its bootstrap interval is
+    above 0 and every side has at least 2 seeds (``seeds``: the fewest); else ``holds in the mean only``."""
+    if lead <= 0:
+        return "does not hold"
+    return "holds" if seeds >= 2 and lo > 0 else "holds in the mean only"
+
+
 def check_claim(exp: Experiment, claim: Claim, config: BootstrapConfig = BOOTSTRAP) -> ClaimResult:
     """Does ``claim`` hold on the measured test results?
 
@@ -485,14 +493,8 @@ def check_claim(exp: Experiment, claim: Claim, config: BootstrapConfig = BOOTSTR
     sign = -1.0 if claim.metric in LOWER_IS_BETTER else 1.0
     advantage = sign * (a.mean() - b.mean())
     lo, hi = sorted(sign * v for v in bootstrap_difference_interval(a, b, config))
-    if advantage <= 0:
-        verdict = "does not hold"
-    elif min(len(a), len(b)) >= 2 and lo > 0:
-        verdict = "holds"
-    else:
-        verdict = "holds in the mean only"
     return ClaimResult(claim, (float(a.mean()), float(b.mean())), paper, float(advantage), (lo, hi),
-                       (len(a), len(b)), verdict)
+                       (len(a), len(b)), verdict(advantage, lo, min(len(a), len(b))))
 
 
 def by_difficulty(exp: Experiment, metric: str = "success_rate") -> dict[str, dict[str, Stat]]:
@@ -553,9 +555,7 @@ def check_trend_claim(trend: dict[str, dict[str, dict[str, Stat]]],
         return {"method": method, "measure": measure, "first": None, "last": None, "change": None,
                 "verdict": "not measured"}
     change = per["change"]
-    verdict = ("does not hold" if change.mean <= 0 else
-               "holds" if change.n >= 2 and change.lo > 0 else "holds in the mean only")
-    return {"method": method, "measure": measure, **per, "verdict": verdict}
+    return {"method": method, "measure": measure, **per, "verdict": verdict(change.mean, change.lo, change.n)}
 
 
 def steps_to_level(run: SeedRun, level: float, key: str = "val/success_rate") -> float:
@@ -1174,8 +1174,9 @@ def _md_trend_table(trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
             else:
                 row += ["-", "-", "-"]
         rows.append(row)
-    return [f"The tasks given in the first and the last {share} of each run's iterations (a sample of each "
-            "iteration's tasks; real and generated together), mean ± std over seeds; the change is last − first "
+    return [f"The tasks given in the first and the last {share} of each run's iterations (real and generated "
+            "together; the density of every task given, the path of a sample of them), mean ± std over seeds; "
+            "the change is last − first "
             f"[{BOOTSTRAP.level:.0%} bootstrap interval of its mean]:", "",
             *_table(header, rows, "l" + "r" * (len(header) - 1)), ""]
 
