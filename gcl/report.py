@@ -1175,7 +1175,8 @@ def _md_trend_table(trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
                 row += ["-", "-", "-"]
         rows.append(row)
     return [f"The tasks given in the first and the last {share} of each run's iterations (real and generated "
-            "together; the density of every task given, the path of a sample of them), mean ± std over seeds; "
+            "together; the density of every task given; the path of every task given for Base RL and Manual CL, "
+            "of a sample of them for the teacher's methods), mean ± std over seeds; "
             "the change is last − first "
             f"[{BOOTSTRAP.level:.0%} bootstrap interval of its mean]:", "",
             *_table(header, rows, "l" + "r" * (len(header) - 1)), ""]
@@ -1183,8 +1184,8 @@ def _md_trend_table(trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
 
 def _md_curves(figures: dict[str, str | None], trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
     return ["## Curriculum progression (paper Fig. 4)", "",
-            "Mean shortest path length (m) of the tasks given to the student in each iteration (a sample of "
-            f"them), a trailing mean over {SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
+            "Mean shortest path length (m) of the tasks given to the student in each iteration (all of them for "
+            f"Base RL and Manual CL, a sample of them for the teacher's methods), a trailing mean over {SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
             "mean over seeds, band: ± one std.", "", *_md_image(figures, "curriculum", "curriculum progression"),
             *_md_trend_table(trend),
             "## Learning curves", "",

@@ -126,6 +126,48 @@ def test_single_agent_slots_get_a_new_task_every_episode_on_the_device():
     assert logs["tasks_given"] == 4.0 and logs["fraction_real"] == 1.0 and given.shape == (3, 30, 30)
 
 
+def test_device_draws_log_the_mean_of_every_task_given_not_of_the_latest_per_slot():
+    tasks = distinct_tasks(50)
+    value = torch.arange(50, dtype=torch.float64)  # a row measure: the row's own index
+    transform = CurriculumTransform(UniformTaskSampler(tasks, seed=0), num_slots=2,
+                                    row_measures={"task_row": value})
+    transform._reset_env_preprocess(None)
+    given = []
+    for done_envs in ([0], [0], [0, 1], [0]):  # slot 0 gets four tasks, slot 1 one
+        before = transform.slot_generation.clone()
+        step(transform, [0.0, 0.0], done_envs=done_envs)
+        given += transform.slot_index[transform.slot_generation != before].tolist()
+    transform.end_iteration()
+    logs, latest = transform.pop_log()
+    assert logs["tasks_given"] == 5.0 and len(given) == 5
+    assert logs["task_row"] == pytest.approx(sum(given) / 5)
+    assert task_ids(latest) == transform.slot_index.tolist()  # the latest per slot: 2 of the 5
+    # the tally is part of the checkpoint; one without the measures' sums loads with them zeroed
+    state = transform.curriculum_state()
+    state["tally"] = state["tally"][:5]
+    transform.load_curriculum_state(state)
+    assert transform.tally.tolist() == [0.0] * 6
+
+
+def test_base_rl_and_manual_cl_log_the_exact_density_and_path_length_of_their_tasks(real_tasks):
+    from gcl.curriculum.methods import interior_density
+
+    for name in ("base_rl", "manual_cl"):
+        cur = build_curriculum(method_cfg(name), real_tasks, num_slots=3, device="cpu", seed=0)
+        assert cur.transform.measure_names == ("task_density", "task_path_length")
+        cur.transform._reset_env_preprocess(None)
+        rows = []
+        for _ in range(4):
+            step(cur.transform, [1.0, 1.0, 1.0], done_envs=[0, 1, 2])
+            rows += cur.transform.slot_index.tolist()
+        logs = cur.update()[0]
+        grids = torch.from_numpy(np.asarray(real_tasks.grids[rows]))
+        assert logs["curriculum/task_density"] == pytest.approx(interior_density(grids).double().mean().item())
+        assert logs["curriculum/task_path_length"] == pytest.approx(float(np.mean(real_tasks.path_length[rows])),
+                                                                    rel=1e-6)
+    assert build_curriculum(method_cfg("gcl"), real_tasks, num_slots=2, device="cpu").transform.measure_names == ()
+
+
 def test_transform_checks_the_env_batch():
     transform = CurriculumTransform(UniformTaskSampler(distinct_tasks(5)), num_slots=2, agents_per_slot=2)
     with pytest.raises(ValueError, match="expects an env batch of \\[4\\]"):
@@ -243,14 +285,16 @@ def test_path_length_is_logged_every_interval_and_the_count_survives_a_checkpoin
 
     from gcl.curriculum.methods import CurriculumLogConfig
 
-    cfg = dataclasses.replace(method_cfg("base_rl"), log=CurriculumLogConfig(path_length_sample=2,
-                                                                              path_length_interval=3))
+    cfg = dataclasses.replace(method_cfg("clutr"), log=CurriculumLogConfig(path_length_sample=2,
+                                                                            path_length_interval=3))
 
     def logged(cur, iterations):
         out = []
         for _ in range(iterations):
-            step(cur.transform, [1.0, 1.0], done_envs=[0, 1])  # both slots finish: new tasks are given
-            out.append("curriculum/task_path_length" in cur.update()[0])
+            step(cur.transform, [1.0] * 4, done_envs=[0, 1, 2, 3])  # both slots finish: new tasks are given
+            logs, restart = cur.update()
+            reset(cur.transform, restart.nonzero().flatten().tolist())  # the envs start on them
+            out.append("curriculum/task_path_length" in logs)
         return out
 
     cur = build_curriculum(cfg, real_tasks, num_slots=2, device="cpu", seed=0)

@@ -29,6 +29,9 @@
     ``path_length_sample``: tasks given per measured iteration whose shortest path is
     measured for the difficulty log; ``path_length_interval``: measured every that many
     iterations (the first one included); each measurement costs about 3.5 ms a task on the host.
+    Samplers that draw real tasks on the device (Base RL, Manual CL) log instead the exact mean
+    obstacle density and shortest path of every task given, from per-task values summed on the
+    device (:func:`row_measures`, the transform's ``row_measures``).
 """
 
 from __future__ import annotations
@@ -114,9 +117,33 @@ class MethodConfig:
             raise SettingError("antagonist", self.antagonist, "the teacher's reward is regret, which needs antagonist: true")
 
 
+#: the per-task values a device-drawing curriculum sums for its log (``curriculum/<name>``)
+ROW_MEASURES = ("task_density", "task_path_length")
+
+
 def interior_density(grids: torch.Tensor) -> torch.Tensor:
     """Obstacle fraction of the cells off the wall rows, per grid: ``[B, 30, 30]`` -> ``[B]``."""
     return grids[..., WALL_ROWS[0] + 1 : WALL_ROWS[1], :].float().mean((-1, -2))
+
+
+def row_measures(real_tasks: TaskSet, tasks: torch.Tensor, lengths: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+    """:data:`ROW_MEASURES` of every real task: ``{"task_density": [K], "task_path_length": [K]}`` float64.
+
+    ``lengths``: the tasks' shortest paths (m) where already known (Manual CL's order); else the task
+    set's, computed where it lacks them. Without a route for every task the path length is left out
+    (its mean would be infinite); the curriculum then logs a sample's, as for the teacher's tasks.
+    """
+    out = {"task_density": interior_density(tasks).double()}
+    if lengths is None:
+        lengths = np.asarray(real_tasks.path_length, dtype=np.float64).copy()
+        missing = np.isnan(lengths)
+        if missing.any():
+            from barn_nav.maps.paths import shortest_paths
+
+            lengths[missing] = shortest_paths(real_tasks.grids[missing])[0]
+    if np.isfinite(lengths).all():
+        out["task_path_length"] = torch.from_numpy(np.asarray(lengths, dtype=np.float64))
+    return out
 
 
 class Curriculum:
@@ -163,12 +190,14 @@ class Curriculum:
         logs = dict(logs)
         scalars, given = self.transform.pop_log()
         for key in ("tasks_finished", "student_return", "antagonist_return", "regret", "tasks_given",
-                    "fraction_real", "replay_episodes"):
+                    "fraction_real", "replay_episodes", *ROW_MEASURES):
             if key in scalars:
                 logs[f"curriculum/{key}"] = scalars[key]
+        summed = self.transform.measure_names  # measured on the device, of every task given
         if given is not None:
-            logs["curriculum/task_density"] = interior_density(given).mean().tolist()
-            if self.updates % self.path_length_interval == 0:
+            if "task_density" not in summed:
+                logs["curriculum/task_density"] = interior_density(given).mean().tolist()
+            if "task_path_length" not in summed and self.updates % self.path_length_interval == 0:
                 logs["curriculum/task_path_length"] = self._mean_path_length(given)
         if isinstance(self.sampler, OrderedTaskSampler):
             logs["curriculum/window_fraction"] = self.sampler.window() / len(self.sampler.order)
@@ -239,12 +268,15 @@ def build_curriculum(cfg: MethodConfig, real_tasks: TaskSet, num_slots: int, dev
     if len(real_tasks) == 0:
         raise TaskError("the real task set is empty")
     tasks = torch.from_numpy(np.asarray(real_tasks.grids, dtype=bool))
-    decoder = None
+    decoder, measures = None, None
     if cfg.sampler == "uniform":
         sampler: TaskSampler = UniformTaskSampler(tasks, seed=seed)
+        measures = row_measures(real_tasks, tasks)
     elif cfg.sampler == "ordered":
-        sampler = OrderedTaskSampler(tasks, torch.from_numpy(_difficulty(real_tasks)), cfg.ordered.start_fraction,
+        lengths = _difficulty(real_tasks)
+        sampler = OrderedTaskSampler(tasks, torch.from_numpy(lengths), cfg.ordered.start_fraction,
                                      cfg.ordered.end_fraction, seed=seed)
+        measures = row_measures(real_tasks, tasks, lengths)
     else:
         vae, train_grids, _ = TaskVAE.load(resolve_path(cfg.vae.checkpoint), device=device)
         decode = DecodeConfig(repair_tries=cfg.vae.repair_tries, repair_sigma=cfg.vae.repair_sigma)
@@ -254,7 +286,9 @@ def build_curriculum(cfg: MethodConfig, real_tasks: TaskSet, num_slots: int, dev
         if cfg.epsilon > 0:
             sampler = EpsilonMixtureSampler(UniformTaskSampler(tasks, seed=seed), sampler, cfg.epsilon,
                                             seed=seed + 1)
-    transform = CurriculumTransform(sampler, num_slots, agents_per_slot=2 if cfg.antagonist else 1,
-                                    regret=cfg.regret, episodes_per_task=cfg.episodes_per_task)
+    agents = 2 if cfg.antagonist else 1
+    transform = CurriculumTransform(sampler, num_slots, agents_per_slot=agents, regret=cfg.regret,
+                                    episodes_per_task=cfg.episodes_per_task,
+                                    row_measures=measures if sampler.draws_on_device and agents == 1 else None)
     return Curriculum(cfg.name, transform, sampler, decoder, cfg.log.path_length_sample,
                       cfg.log.path_length_interval)

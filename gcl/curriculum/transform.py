@@ -91,6 +91,9 @@ class CurriculumTransform(Transform):
             where the task is not such a row); ``None``: none is written.
         return_key: the ``"next"`` entry of each env's episode return so far (``[N, 1]``).
         device: where the slot tables live (default: the env's device, at the first reset).
+        row_measures: per-row values of the sampler's real tasks (``{name: [K]}``, e.g. obstacle density,
+            shortest path), of which, with device draws, the log reports the mean over every task given
+            (:meth:`pop_log`), summed on the device as the tasks are drawn.
 
     Attributes (``[M]`` per slot, ``[N]`` per env, ``[M, A]`` per slot and agent; on ``device``):
         slot_task, slot_index, slot_real, slot_generation, slot_finished; env_generation,
@@ -100,7 +103,8 @@ class CurriculumTransform(Transform):
     def __init__(self, sampler: TaskSampler, num_slots: int, agents_per_slot: int = 1, task_key="task",
                  task_shape: tuple[int, ...] = (30, 30), task_dtype: torch.dtype = torch.bool,
                  reward_key="reward", done_key="done", regret: str = "flexible", episodes_per_task: int = 1,
-                 index_key="task_index", return_key="episode_reward", device=None):
+                 index_key="task_index", return_key="episode_reward", device=None,
+                 row_measures: dict[str, torch.Tensor] | None = None):
         super().__init__(in_keys=[], out_keys=[])
         if agents_per_slot not in (1, 2):
             raise ValueError(f"agents_per_slot must be 1 or 2, got {agents_per_slot}")
@@ -115,6 +119,12 @@ class CurriculumTransform(Transform):
         #: whether finished tasks are replaced on the device at once (else at :meth:`end_iteration`)
         self.draws_on_device = bool(sampler.draws_on_device) and agents_per_slot == 1
         self.device = None if device is None else torch.device(device)
+        measures = dict(row_measures or {})
+        #: names of the row measures, summed in the tally after :data:`TALLY`'s counters
+        self.measure_names: tuple[str, ...] = tuple(measures)
+        self._measures = (torch.stack([torch.as_tensor(v, dtype=torch.float64) for v in measures.values()], -1)
+                          if measures else None)  # [K, J]
+        self._measures_on: torch.Tensor | None = None
         self.slot_sample: TensorDict | None = None  # what the sampler gave, per slot (host)
         self._tasks_on: torch.Tensor | None = None  # the device sampler's tasks, on the device
         self._outcomes: list[TensorDict] = []
@@ -152,9 +162,13 @@ class CurriculumTransform(Transform):
         self.return_sum = torch.zeros(m, a, device=dev)
         self.return_max = torch.full((m, a), -torch.inf, device=dev)
         self.episode_count = torch.zeros(m, a, dtype=torch.long, device=dev)
-        self.tally = torch.zeros(len(TALLY), dtype=torch.float64, device=dev)
+        self.tally = torch.zeros(self._tally_size, dtype=torch.float64, device=dev)
         slots = torch.arange(m)
         self._assign(slots, self.sampler.sample(slots))
+
+    @property
+    def _tally_size(self) -> int:
+        return len(TALLY) + len(self.measure_names)
 
     def _per_env(self, per_slot: torch.Tensor) -> torch.Tensor:
         """A per-slot tensor ``[M, ...]`` per env ``[N, ...]`` (env ``a * M + i`` is on slot ``i``)."""
@@ -202,6 +216,10 @@ class CurriculumTransform(Transform):
         given = slots.sum()
         self.tally[3] += given
         self.tally[4] += given
+        if self._measures is not None:
+            if self._measures_on is None or self._measures_on.device != self.device:
+                self._measures_on = self._measures.to(self.device)
+            self.tally[len(TALLY):] += torch.where(slots[:, None], self._measures_on[rows], 0.0).sum(0)
 
     def record(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         """One step's bookkeeping from ``next_tensordict``'s reward and done (device ops only).
@@ -286,7 +304,7 @@ class CurriculumTransform(Transform):
                             self.return_sum.double().flatten(), self.return_max.double().flatten(),
                             self.episode_count.double().flatten()]).cpu()  # the one read
         self.tally.zero_()
-        tally, packed = packed[:len(TALLY)].tolist(), packed[len(TALLY):]
+        tally, packed = packed[:self._tally_size].tolist(), packed[self._tally_size:]
         finished, given, sums, maxima, counts = packed.split([m, m, m * a, m * a, m * a])
         self._replays += tally[2]
         if self.draws_on_device:
@@ -321,8 +339,10 @@ class CurriculumTransform(Transform):
 
         Scalars: ``tasks_finished``, ``student_return`` (mean over the finished tasks; with two
         agents also ``antagonist_return`` and ``regret``), ``tasks_given``, ``fraction_real``,
-        ``replay_episodes``. Tasks given: ``[k, *task_shape]`` on the host (the latest task given
-        to each slot with device draws), or None.
+        ``replay_episodes``; with device draws also each row measure's mean over the tasks given.
+        Tasks given: ``[k, *task_shape]`` on the host (every task given at the boundaries; with device
+        draws the latest task given to each slot, which over-represents the tasks that take longest),
+        or None.
         """
         out: dict[str, float] = {"replay_episodes": self._replays}
         given = None
@@ -335,6 +355,8 @@ class CurriculumTransform(Transform):
                 out["tasks_given"] = tally[3]
                 if tally[3] > 0:
                     out["fraction_real"] = tally[4] / tally[3]
+                    for j, name in enumerate(self.measure_names):
+                        out[name] = tally[len(TALLY) + j] / tally[3]
                 if slots.numel():
                     given = self.slot_task[slots.to(self.device)].cpu()
         else:
@@ -399,5 +421,7 @@ class CurriculumTransform(Transform):
             self.device = torch.device("cpu")
         for key in self._TABLES:
             setattr(self, key, state[key].to(self.device).clone())
+        if self.tally.numel() != self._tally_size:  # a checkpoint without (or with other) row measures
+            self.tally = torch.zeros(self._tally_size, dtype=torch.float64, device=self.device)
         self.slot_sample = TensorDict(state["slot_sample"], batch_size=[self.num_slots])
         self._outcomes, self._given, self._replays, self._device_log = [], [], 0.0, None
