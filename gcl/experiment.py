@@ -359,6 +359,18 @@ def _worker_main(method_dir: str, overrides: list[str], seeds: list[int], deadli
     sys.exit(0 if stopped is None else 128 + int(stopped))
 
 
+_EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt|Exit)\b(:|$)")
+
+
+def error_line(lines: list[str]) -> str | None:
+    """The line of a failed worker's output that names its error: the last exception line of a traceback
+    (``torch.AcceleratorError: CUDA error: ...``; the hints that follow it are skipped), else the last line."""
+    for line in reversed(lines):
+        if _EXCEPTION_LINE.match(line.strip()):
+            return line.strip()
+    return lines[-1].strip() if lines else None
+
+
 class _MethodJob:
     """One method's training: in this process (``workers == 1``; done when constructed) or in a spawned worker."""
 
@@ -394,9 +406,9 @@ class _MethodJob:
         if code is not None and (code > 128 or code < 0):  # stopped by a signal (negative: killed by it)
             self.stop_signal = code - 128 if code > 128 else -code
         elif code != 0:
-            tail = self.log.read_text(errors="replace").strip().splitlines()[-1:] if self.log.is_file() else []
+            lines = self.log.read_text(errors="replace").strip().splitlines() if self.log.is_file() else []
             raise UserError(f"experiment: method {self.method} failed in its worker (exit status {code}): "
-                            f"{tail[0] if tail else 'no output'}; its output is in {self.log}")
+                            f"{error_line(lines) or 'no output'}; its output is in {self.log}")
 
     def send_signal(self, signum: int) -> None:
         if self.process is not None and self.process.is_alive():

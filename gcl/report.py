@@ -1262,7 +1262,21 @@ def _md_hardware(exp: Experiment, data: dict) -> list[str]:
                             str(c.get("started", "-")), _num(c.get("wall_s"), 1), str(c.get("workers") or 1),
                             str(c.get("device", "-")), str(c.get("status", "-")),
                             ", ".join(method_label(m) for m in c.get("finished") or []) or "-"]
-                           for i, c in enumerate(commands)], "rllrrlll") + [""]
+                           for i, c in enumerate(commands)], "rllrrlll") + [""] + _md_command_incidents(commands)
+
+
+def _md_command_incidents(commands: list[dict]) -> list[str]:
+    """What went wrong in the experiment's commands: the methods that failed in a command (its error) and the
+    unfinished runs a later command set aside and trained again from the start (none: no lines)."""
+    items = []
+    for i, c in enumerate(commands):
+        for method, error in (c.get("failed") or {}).items():
+            items.append(f"- Command {i + 1}: {method_label(method)} failed: {error}")
+        for method, where in (c.get("set_aside") or {}).items():
+            items.append(f"- Command {i + 1}: {method_label(method)}'s unfinished run (no checkpoint to resume "
+                         f"from) was moved to `{where}` and trained again from the start; its results are that "
+                         "second run's")
+    return ["What went wrong on the way:", "", *items, ""] if items else []
 
 
 def render_markdown(exp: Experiment, data: dict, figures: dict[str, str | None], title: str) -> str:

@@ -101,15 +101,15 @@ def open_run_dir(path: str | os.PathLike) -> RunDir:
 def git_info(repo: str | os.PathLike | None) -> dict[str, Any]:
     """``{"commit": sha or None, "dirty": bool or None}`` of the git checkout at ``repo``.
 
-    A copy of the tree without its ``.git`` (a remote machine's; ``repo`` is then ``None`` or not a
-    checkout) has no commit of its own; there ``GCL_GIT_COMMIT`` names the commit the copy was made
-    from, recorded with ``dirty`` unknown.
+    A copy of the tree made elsewhere (a remote machine's) has no commit of its own, or a ``.git``
+    that is not the tree's; where ``GCL_GIT_COMMIT`` is set it names the commit the copy was made
+    from and is recorded, with ``dirty`` unknown, whatever ``repo`` holds.
     """
     def git(*args):
         return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=10)
 
     fallback = {"commit": os.environ.get("GCL_GIT_COMMIT") or None, "dirty": None}
-    if repo is None:
+    if repo is None or fallback["commit"]:
         return fallback
     try:
         head = git("rev-parse", "HEAD")
@@ -154,8 +154,8 @@ def write_meta(run: RunDir, repo: str | os.PathLike | None, extra: dict[str, Any
     """Record the gcl version, git commit, start time, host and library versions in ``meta.json``.
 
     ``repo`` is the git checkout gcl runs from (:func:`gcl.resources.checkout_root`), or
-    ``None`` for an installed package or a copy without ``.git``, whose ``git`` entry is then
-    :func:`git_info`'s fallback (``GCL_GIT_COMMIT``, else ``null``).
+    ``None`` for an installed package or a copy without ``.git``; the ``git`` entry is
+    :func:`git_info`'s (``GCL_GIT_COMMIT`` where it is set).
     """
     import tensordict
     import torchrl

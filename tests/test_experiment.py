@@ -12,6 +12,7 @@ import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
@@ -348,3 +349,17 @@ def test_git_info_outside_a_checkout_takes_the_commit_the_copy_was_made_from(tmp
     monkeypatch.setenv("GCL_GIT_COMMIT", "0123abcd")
     assert git_info(tmp_path) == {"commit": "0123abcd", "dirty": None}
     assert git_info(None) == {"commit": "0123abcd", "dirty": None}  # an installed gcl, or a copy without .git
+    repo = Path(__file__).resolve().parents[1]  # a checkout: the named commit still wins (a remote copy's
+    assert git_info(repo) == {"commit": "0123abcd", "dirty": None}  # .git may be of another commit)
+
+
+def test_a_failed_workers_error_is_its_traceback_exception_line_not_the_hints_after_it():
+    from gcl.experiment import error_line
+
+    log = ["Traceback (most recent call last):", '  File "ppo.py", line 333, in _step',
+           "torch.AcceleratorError: CUDA error: operation failed due to a previous error during capture",
+           "For debugging consider passing CUDA_LAUNCH_BLOCKING=1",
+           "Compile with `TORCH_USE_CUDA_DSA` to enable device-side assertions.", ""]
+    assert error_line(log) == "torch.AcceleratorError: CUDA error: operation failed due to a previous error during capture"
+    assert error_line(["gcl: error: something else"]) == "gcl: error: something else"  # no traceback: the last line
+    assert error_line([]) is None

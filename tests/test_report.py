@@ -379,3 +379,15 @@ def test_the_plateau_check_says_whether_base_rl_was_still_rising():
     assert plateau_check(data(40.0, 60.0, 75.0))["levelled"] is False
     assert plateau_check(data(40.0, float("nan"), 75.0)) is None  # no validation point in the last quarter
     assert plateau_check({"learning_speed": {"methods": {}}}) is None  # no Base RL run
+
+
+def test_the_report_says_which_commands_failed_and_which_runs_were_trained_again():
+    from gcl.report import _md_command_incidents
+
+    commands = [{"status": "error", "failed": {"gcl_wo_real": "worker exit status 1"}, "set_aside": {}},
+                {"status": "done", "failed": {}, "set_aside": {"gcl_wo_real": "incomplete/gcl_wo_real_1"}}]
+    lines = _md_command_incidents(commands)
+    assert lines[0] == "What went wrong on the way:"
+    assert lines[2] == "- Command 1: GCL w/o real failed: worker exit status 1"
+    assert lines[3].startswith("- Command 2: GCL w/o real's unfinished run") and "`incomplete/gcl_wo_real_1`" in lines[3]
+    assert _md_command_incidents([{"status": "done"}]) == []
