@@ -1185,7 +1185,8 @@ def _md_trend_table(trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
 def _md_curves(figures: dict[str, str | None], trend: dict[str, dict[str, dict[str, Stat]]]) -> list[str]:
     return ["## Curriculum progression (paper Fig. 4)", "",
             "Mean shortest path length (m) of the tasks given to the student in each iteration (all of them for "
-            f"Base RL and Manual CL, a sample of them for the teacher's methods), a trailing mean over {SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
+            "Base RL and Manual CL, a sample of them for the teacher's methods), a trailing mean over "
+            f"{SMOOTH_FRACTION:.0%} of the run, against student env-steps; line: "
             "mean over seeds, band: ± one std.", "", *_md_image(figures, "curriculum", "curriculum progression"),
             *_md_trend_table(trend),
             "## Learning curves", "",
