@@ -2,7 +2,8 @@
 
     python benchmarks/ppo_update.py [--seeds 1 5] [--envs 2048] [--steps 32] [--minibatch 4096]
                                     [--epochs 5] [--reps 3] [--device cpu|cuda] [--cudagraphs]
-                                    [--autocast bf16] [--cudnn-benchmark] [--json]
+                                    [--conv-impl grouped|windows|banded] [--autocast bf16] [--tf32]
+                                    [--cudnn-benchmark] [--json]
 
 ``gcl bench train`` times whole iterations (collection, update, curriculum) of a config. This script
 isolates the update: for each ``S`` of ``--seeds`` it builds the default networks
@@ -13,9 +14,12 @@ actions from the actor, and times ``--reps`` calls of ``PPOAgent.update`` after 
 (the CUDA-graph capture, with ``--cudagraphs``, happens there). The defaults are the ``fast``
 preset's batch (2048 envs x 32 steps per seed, minibatches of 4096, 5 epochs: 80 gradient steps).
 
-Two backend switches can be timed: ``--autocast bf16`` runs the minibatch step's loss (and so its
-backward) under ``torch.autocast`` in bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of
-``gcl train``; a change of the arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner.
+Backend switches that can be timed: ``--conv-impl`` (``model.conv_impl``: how the seed-stacked convs
+run), ``--autocast bf16`` runs the minibatch step's loss (and so its backward) under ``torch.autocast``
+in bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of ``gcl train``; a change of the
+arithmetic), ``--tf32`` lets float32 matmuls use TF32 tensor cores
+(``torch.backends.cuda.matmul.allow_tf32``, set before any network is built; also a change of the
+arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner.
 
 Columns: seconds per update, milliseconds per gradient step, and the update's rate in transitions
 per second (``S * envs * steps / seconds``); ``x S=first`` is a row's rate over the first row's.
@@ -113,22 +117,25 @@ def main(argv=None) -> int:
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--cudagraphs", action="store_true", help="the minibatch step as a CUDA graph (GPU only)")
     parser.add_argument("--conv-impl", choices=CONV_IMPLS, default=ModelConfig.conv_impl,
-                        help="model.conv_impl: grouped conv1d or batched matmuls of the windows")
+                        help="model.conv_impl: grouped conv1d, batched matmuls of the windows, or of banded matrices")
     parser.add_argument("--autocast", choices=["none", *AUTOCAST_DTYPES], default="none",
                         help="the minibatch step under torch.autocast in this dtype (compile.autocast)")
+    parser.add_argument("--tf32", action="store_true", help="torch.backends.cuda.matmul.allow_tf32 = True")
     parser.add_argument("--cudnn-benchmark", action="store_true", help="torch.backends.cudnn.benchmark = True")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     torch.backends.cudnn.benchmark = args.cudnn_benchmark
+    torch.backends.cuda.matmul.allow_tf32 = args.tf32
     rows = [time_update(s, args, device) for s in args.seeds]
     if args.json:
         print(json.dumps({"device": str(device), "cudagraphs": args.cudagraphs, "conv_impl": args.conv_impl,
-                          "autocast": args.autocast, "cudnn_benchmark": args.cudnn_benchmark, "rows": rows}, indent=1))
+                          "autocast": args.autocast, "tf32": args.tf32, "cudnn_benchmark": args.cudnn_benchmark,
+                          "rows": rows}, indent=1))
         return 0
     print(f"device {device}, {args.envs} envs x {args.steps} steps per seed, minibatch {args.minibatch}, "
           f"{args.epochs} epochs, cudagraphs {args.cudagraphs}, conv_impl {args.conv_impl}, autocast {args.autocast}, "
-          f"cudnn_benchmark {args.cudnn_benchmark}")
+          f"tf32 {args.tf32}, cudnn_benchmark {args.cudnn_benchmark}")
     print(f"{'S':>3} {'update s':>9} {'ms/step':>8} {'transitions/s':>14} {'x S=' + str(rows[0]['seeds']):>7}")
     for row in rows:
         print(f"{row['seeds']:>3} {row['update_s']:>9.3f} {row['step_ms']:>8.2f} {row['transitions_per_s']:>14,.0f} "

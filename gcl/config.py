@@ -180,6 +180,10 @@ class CompileConfig:
         autocast: run each agent's PPO minibatch loss (and so its backward) under ``torch.autocast`` in
             this dtype (``bf16``); ``None``: float32. Parameters, Adam and the collection's policy stay
             float32. It changes the arithmetic.
+        tf32: float32 matrix products on the GPU's TF32 tensor cores
+            (``torch.backends.cuda.matmul.allow_tf32``, set for the process when the trainer is built;
+            cuDNN's convolutions use TF32 by torch's default already); CUDA only. It changes the
+            arithmetic (10-bit mantissas in the products).
     """
 
     update: bool = False
@@ -188,6 +192,7 @@ class CompileConfig:
     backend: str = "inductor"
     cudagraphs: bool = False
     autocast: str | None = setting(None, choices=tuple(AUTOCAST_DTYPES))
+    tf32: bool = False
 
     def __post_init__(self):
         check_fields(self)
@@ -237,12 +242,13 @@ class Config:
         check_fields(self)
         if self.seeds is not None and (not self.seeds or len(set(self.seeds)) != len(self.seeds)):
             raise SettingError("seeds", list(self.seeds), "must be distinct seeds, at least one")
-        if self.compile.cudagraphs:
+        cuda_only = [name for name in ("cudagraphs", "tf32") if getattr(self.compile, name)]
+        if cuda_only:
             from barn_nav.env import default_device
 
             device = torch.device(self.env.device) if self.env.device else default_device(self.env.backend)
             if device.type != "cuda":
-                raise SettingError("compile.cudagraphs", True, f"needs a CUDA device; the env runs on {device}")
+                raise SettingError(f"compile.{cuda_only[0]}", True, f"needs a CUDA device; the env runs on {device}")
 
 
 # ---------------------------------------------------------- gcl vae train

@@ -4,7 +4,8 @@ Seeds as a batch dimension. Every layer holds the weights of ``S`` independent n
 stacked along a leading seed dimension (``num_seeds``), and one call runs all of them: the
 linear layers are batched matrix products (``torch.baddbmm``) and the convolutions grouped
 convolutions with one group per seed (or, with ``conv_impl="windows"``, batched matrix products
-of the scan's windows), so ``S`` networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
+of the scan's windows; with ``conv_impl="banded"``, batched products by each layer's banded
+matrix), so ``S`` networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
 *seed-major*: the leading batch dimension has ``S * k`` rows, rows ``[s * k, (s + 1) * k)``
 belong to seed ``s`` (``[S * N]`` envs, ``[S * N, T]`` collected batches, ``[S, B]``
 minibatches all qualify). With ``S = 1`` these are ordinary networks over any batch.
@@ -48,7 +49,7 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 from barn_nav.sim.config import SimConfig, check_fields, setting
 
 #: the implementations of the seed-stacked convolutions (``ModelConfig.conv_impl``)
-CONV_IMPLS: tuple[str, str] = ("grouped", "windows")
+CONV_IMPLS: tuple[str, ...] = ("grouped", "windows", "banded")
 
 #: observation keys the networks read, in argument order
 OBS_KEYS: tuple[str, str, str] = ("lidar", "goal", "velocity")
@@ -79,9 +80,11 @@ class ModelConfig:
         conv_channels: output channels of each stride-2 conv layer over the pooled scan.
         conv_kernel: kernel size of every conv layer.
         conv_impl: how the seed-stacked convs run: ``grouped`` (one grouped ``conv1d`` per layer,
-            cuDNN / oneDNN; :class:`SeedConv1d`) or ``windows`` (the scan's windows, ``Tensor.unfold``,
-            and one batched matmul per layer; :class:`SeedWindowConv1d`). The same
-            function of the same parameters (up to float rounding), so checkpoints load into either.
+            cuDNN / oneDNN; :class:`SeedConv1d`), ``windows`` (the scan's windows, ``Tensor.unfold``,
+            and one batched matmul per layer; :class:`SeedWindowConv1d`) or ``banded`` (each layer as
+            one batched matmul by its banded matrix, about 14x the convs' arithmetic in GEMMs the
+            tensor cores take; :class:`SeedBandedConv1d`). The same function of the same parameters
+            (up to float rounding), so checkpoints load into any of them.
         hidden: widths of the MLP head after the encoder.
         init_log_std: initial policy log standard deviation (before the tanh squash).
     """
@@ -198,6 +201,85 @@ class SeedWindowConv1d(SeedConv1d):
         return x.transpose(-1, -2).flatten(2)
 
 
+class _BandedMatrix(torch.autograd.Function):
+    """Seed-stacked conv weights ``[S, C_out, C_in, k]`` -> their banded matrices, flat: ``[S, size]``.
+
+    ``sources``/``targets`` ``[E]``: the matrix's ``E`` nonzero entries, as indices into the flattened
+    weights and into the flattened matrix. ``positions [C_out * C_in * k, L_out]`` and ``valid`` (same
+    shape, the weights' dtype: 1 or 0): where each weight lands, once per output position (0 where the
+    tap falls in the padding). A weight's gradient is the sum of the matrix's gradient over its
+    positions: a gather and a sum, no atomics, so deterministic; no boolean indexing, so no host sync
+    (the step is captured as a CUDA graph)."""
+
+    @staticmethod
+    def forward(ctx, weight, sources, targets, positions, valid, size):
+        ctx.save_for_backward(positions, valid)
+        ctx.weight_shape = weight.shape
+        s = weight.shape[0]
+        return weight.new_zeros(s, size).index_copy_(1, targets, weight.reshape(s, -1)[:, sources])
+
+    @staticmethod
+    def backward(ctx, grad):
+        positions, valid = ctx.saved_tensors
+        s = grad.shape[0]
+        per_weight = grad[:, positions.flatten()].reshape(s, *positions.shape)
+        return (per_weight * valid).sum(-1).reshape(ctx.weight_shape), None, None, None, None, None
+
+
+class SeedBandedConv1d(SeedConv1d):
+    """:class:`SeedConv1d`'s convolutions as one batched matmul by each seed's banded matrix:
+    ``[S, n, C_in * L_in] -> [S, n, C_out * L_out]`` (channel-major flattening, ``nn.Flatten``'s order).
+
+    A stride-``s`` convolution of a signal of fixed length ``L_in`` is a linear map; its matrix
+    ``[C_in * L_in, C_out * L_out]`` holds ``weight[o_c, i_c, t]`` at row ``i_c * L_in + l`` and column
+    ``o_c * L_out + o`` where ``l = o * stride - padding + t`` lies inside the input (zero padding
+    contributes nothing). The matrix is rebuilt from the weights at every call (a gather of
+    ``C_out * C_in * k * L_out`` entries; its gradient a sum back over them), so the parameters, and
+    so the checkpoints, are :class:`SeedConv1d`'s. It costs about ``L_in / k`` times the convolution's
+    multiply-adds, in GEMMs whose shapes suit the GPU's tensor cores (TF32 or bfloat16).
+
+    Args:
+        layers: the ``S`` ``nn.Conv1d`` layers, as :class:`SeedConv1d`.
+        in_length: ``L_in``, the input signal's length (beams after pooling, or the previous layer's output).
+    """
+
+    def __init__(self, layers: Sequence[nn.Conv1d], in_length: int):
+        super().__init__(layers)
+        _, c_out, c_in, k = self.weight.shape
+        out_length = (in_length + 2 * self.padding - k) // self.stride + 1
+        self.rows, self.cols, self.out_length = c_in * in_length, c_out * out_length, out_length
+        o_c, i_c, tap, o = torch.meshgrid(torch.arange(c_out), torch.arange(c_in), torch.arange(k),
+                                          torch.arange(out_length), indexing="ij")
+        position = o * self.stride - self.padding + tap  # [C_out, C_in, k, L_out]
+        valid = (position >= 0) & (position < in_length)
+        flat = (i_c * in_length + position.clamp(0, in_length - 1)) * self.cols + o_c * out_length + o
+        weight_index = torch.arange(c_out * c_in * k).reshape(c_out, c_in, k, 1).expand_as(flat)
+        # not in the state dict: a function of the layer's shape, rebuilt with it
+        for name, value in {"band_sources": weight_index[valid], "band_targets": flat[valid],
+                            "band_positions": flat.reshape(-1, out_length),
+                            "band_valid": valid.reshape(-1, out_length).to(self.weight.dtype)}.items():
+            self.register_buffer(name, value, persistent=False)
+
+    def matrix(self) -> torch.Tensor:
+        """``[S, C_in * L_in, C_out * L_out]``: each seed's banded matrix."""
+        flat = _BandedMatrix.apply(self.weight, self.band_sources, self.band_targets, self.band_positions,
+                                   self.band_valid, self.rows * self.cols)
+        return flat.reshape(-1, self.rows, self.cols)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        s = self.weight.shape[0]
+        bias = self.bias[:, :, None].expand(s, -1, self.out_length).reshape(s, 1, self.cols)
+        return torch.baddbmm(bias, x, self.matrix())
+
+    def from_scan(self, scan: torch.Tensor) -> torch.Tensor:
+        """One-channel scans ``[S, n, L]`` are already flat."""
+        return scan
+
+    def to_features(self, x: torch.Tensor) -> torch.Tensor:
+        """``[S, n, C * L]`` is already ``nn.Flatten``'s order."""
+        return x
+
+
 class SeedMLP(nn.Sequential):
     """``S`` MLPs with tanh between their :class:`SeedLinear` layers: ``[S, n, in] -> [S, n, out]``.
 
@@ -228,8 +310,13 @@ class NavEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.register_buffer("velocity_scale", torch.as_tensor(velocity_scale, dtype=torch.float32))
-        layer = SeedWindowConv1d if cfg.conv_impl == "windows" else SeedConv1d
-        self.convs = nn.ModuleList(layer(stacked) for stacked in zip(*convs))
+        stacks = list(zip(*convs))
+        if cfg.conv_impl == "banded":
+            self.convs = nn.ModuleList(SeedBandedConv1d(stacked, length)
+                                       for stacked, length in zip(stacks, conv_input_lengths(num_beams, cfg)))
+        else:
+            layer = SeedWindowConv1d if cfg.conv_impl == "windows" else SeedConv1d
+            self.convs = nn.ModuleList(layer(stacked) for stacked in stacks)
         self.out_features = conv_output_size(num_beams, cfg) + 3 + 2
 
     def forward(self, lidar: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
@@ -247,12 +334,17 @@ class NavEncoder(nn.Module):
         return torch.cat([x, goal_features, velocity / self.velocity_scale], -1)
 
 
+def conv_input_lengths(num_beams: int, cfg: ModelConfig) -> list[int]:
+    """The signal's length into each conv layer, and out of the last: ``len(conv_channels) + 1`` lengths."""
+    lengths, pad = [num_beams // cfg.lidar_pool], cfg.conv_kernel // 2
+    for _ in cfg.conv_channels:
+        lengths.append((lengths[-1] + 2 * pad - cfg.conv_kernel) // 2 + 1)
+    return lengths
+
+
 def conv_output_size(num_beams: int, cfg: ModelConfig) -> int:
     """Features out of the conv stack: channels x length after the pooling and stride-2 layers."""
-    length, pad = num_beams // cfg.lidar_pool, cfg.conv_kernel // 2
-    for _ in cfg.conv_channels:
-        length = (length + 2 * pad - cfg.conv_kernel) // 2 + 1
-    return cfg.conv_channels[-1] * length
+    return cfg.conv_channels[-1] * conv_input_lengths(num_beams, cfg)[-1]
 
 
 class _SeedNet(nn.Module):

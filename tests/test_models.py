@@ -12,8 +12,8 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from gcl.models import (CONV_IMPLS, ModelConfig, SeedConv1d, SeededSampler, SeedLinear, SeedWindowConv1d,
-                        SquashedNormal, make_agent_modules)
+from gcl.models import (CONV_IMPLS, ModelConfig, SeedBandedConv1d, SeedConv1d, SeededSampler, SeedLinear,
+                        SeedWindowConv1d, SquashedNormal, make_agent_modules)
 
 from test_ppo import N, Specs, observations
 
@@ -33,6 +33,10 @@ def test_seed_layers_compute_each_seed_s_own_layer():
     assert windows.shape == (3, 10, 23, 6)
     for s, conv in enumerate(convs):
         torch.testing.assert_close(windows[s].transpose(-1, -2), conv(x[s]), rtol=1e-5, atol=1e-5)
+    banded = SeedBandedConv1d(convs, in_length=45)(x.flatten(2))  # flat, channel-major: [S, n, C_in * L] -> [S, n, C_out * L_out]
+    assert banded.shape == (3, 10, 6 * 23)
+    for s, conv in enumerate(convs):
+        torch.testing.assert_close(banded[s].reshape(10, 6, 23), conv(x[s]), rtol=1e-5, atol=1e-5)
     y = torch.randn(3, 10, 7)
     for layers in (linears, [nn.Linear(7, 1) for _ in range(3)]):  # one output: the row-wise product
         out = SeedLinear(layers)(y)
@@ -74,7 +78,7 @@ def test_a_seed_s_actions_do_not_depend_on_the_seeds_beside_it(conv_impl):
     act_both = SeededSampler(both, [torch.Generator().manual_seed(5), torch.Generator().manual_seed(11)])(
         TensorDict({k: torch.cat([td[k], td[k]]) for k in td.keys()}, [2 * N]))
     for key in ("loc", "action", "action_log_prob"):
-        if conv_impl == "windows":  # batched matmuls: bit for bit
+        if conv_impl in ("windows", "banded"):  # batched matmuls: bit for bit
             assert torch.equal(act_both[key][N:], act_alone[key]), key
         else:  # oneDNN's grouped conv of two groups rounds differently from one group on some CPUs
             # (AVX2 EPYC: 7e-10 in loc), bit for bit on others
@@ -88,15 +92,16 @@ def test_a_batch_that_is_not_seed_major_is_an_error():
         actor(observations(torch.Generator().manual_seed(0))[:3])
 
 
-def test_the_two_conv_implementations_are_one_network():
+@pytest.mark.parametrize("conv_impl", [impl for impl in CONV_IMPLS if impl != "grouped"])
+def test_the_conv_implementations_are_one_network(conv_impl):
     """``model.conv_impl`` changes how the convs run, not the function: the same seed's networks agree, in their
     outputs and their gradients, and a checkpoint of one loads into the other."""
     cfg = ModelConfig(conv_channels=(4, 8), hidden=(16,))
     nets = {}
-    for impl in ("grouped", "windows"):
+    for impl in ("grouped", conv_impl):
         torch.manual_seed(0)
         nets[impl] = make_agent_modules(dataclasses.replace(cfg, conv_impl=impl), Specs())
-    assert nets["grouped"][0].state_dict().keys() == nets["windows"][0].state_dict().keys()
+    assert nets["grouped"][0].state_dict().keys() == nets[conv_impl][0].state_dict().keys()
     td = observations(torch.Generator().manual_seed(3))
     outputs, grads = {}, {}
     for impl, (actor, critic) in nets.items():
@@ -105,7 +110,7 @@ def test_the_two_conv_implementations_are_one_network():
         outputs[impl] = out
         grads[impl] = [p.grad for p in [*actor.parameters(), *critic.parameters()]]
     for key in ("loc", "scale", "state_value"):
-        torch.testing.assert_close(outputs["windows"][key], outputs["grouped"][key], rtol=1e-5, atol=1e-5)
-    for a, b in zip(grads["windows"], grads["grouped"]):
+        torch.testing.assert_close(outputs[conv_impl][key], outputs["grouped"][key], rtol=1e-5, atol=1e-5)
+    for a, b in zip(grads[conv_impl], grads["grouped"]):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
-    nets["windows"][1].load_state_dict(nets["grouped"][1].state_dict())
+    nets[conv_impl][1].load_state_dict(nets["grouped"][1].state_dict())

@@ -201,6 +201,7 @@ def test_compiled_update_and_policy_train_like_the_eager_run(taskset_path, tmp_p
     ("compile.mode=fastest", "invalid compile.mode='fastest': must be one of default, reduce-overhead"),
     ("compile.backend=nope", "invalid compile.backend='nope': must be one of"),
     ("compile.cudagraphs=true", "invalid compile.cudagraphs=True: needs a CUDA device; the env runs on cpu"),
+    ("compile.tf32=true", "invalid compile.tf32=True: needs a CUDA device; the env runs on cpu"),
     ("compile.policy=true compile.cudagraphs=true",
      r"invalid compile.policy=True: cannot be combined with compile.cudagraphs=true"),
 ])
