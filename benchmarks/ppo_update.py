@@ -2,7 +2,8 @@
 
     python benchmarks/ppo_update.py [--seeds 1 5] [--envs 2048] [--steps 32] [--minibatch 4096]
                                     [--epochs 5] [--reps 3] [--device cpu|cuda] [--cudagraphs]
-                                    [--conv-impl grouped|windows|banded] [--autocast bf16] [--tf32]
+                                    [--conv-impl grouped|windows|banded] [--conv-tile T|0]
+                                    [--autocast bf16] [--tf32]
                                     [--cudnn-benchmark] [--json]
 
 ``gcl bench train`` times whole iterations (collection, update, curriculum) of a config. This script
@@ -14,9 +15,9 @@ actions from the actor, and times ``--reps`` calls of ``PPOAgent.update`` after 
 (the CUDA-graph capture, with ``--cudagraphs``, happens there). The defaults are the ``fast``
 preset's batch (2048 envs x 32 steps per seed, minibatches of 4096, 5 epochs: 80 gradient steps).
 
-Backend switches that can be timed: ``--conv-impl`` (``model.conv_impl``: how the seed-stacked convs
-run), ``--autocast bf16`` runs the minibatch step's loss (and so its backward) under ``torch.autocast``
-in bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of ``gcl train``; a change of the
+Backend switches that can be timed: ``--conv-impl`` (``model.conv_impl``: how the seed-stacked
+convs run; ``--conv-tile``: ``model.conv_tile`` of ``banded``, 0 for the whole signal),
+``--autocast bf16`` runs the minibatch step's loss (and so its backward) under ``torch.autocast`` in bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of ``gcl train``; a change of the
 arithmetic), ``--tf32`` lets float32 matmuls use TF32 tensor cores
 (``torch.backends.cuda.matmul.allow_tf32``, set before any network is built; also a change of the
 arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner.
@@ -83,7 +84,8 @@ def time_update(seeds: int, args, device: torch.device) -> dict:
     n = seeds * args.envs
     torch.manual_seed(0)
     initialisers = [torch.random.fork_rng] * seeds if seeds > 1 else None
-    actor, critic = make_agent_modules(ModelConfig(conv_impl=args.conv_impl), BarnSpecs(n, device), initialisers)
+    model = ModelConfig(conv_impl=args.conv_impl, conv_tile=args.conv_tile or None)
+    actor, critic = make_agent_modules(model, BarnSpecs(n, device), initialisers)
     actor, critic = actor.to(device), critic.to(device)
     agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs),
                      seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs,
@@ -118,6 +120,8 @@ def main(argv=None) -> int:
     parser.add_argument("--cudagraphs", action="store_true", help="the minibatch step as a CUDA graph (GPU only)")
     parser.add_argument("--conv-impl", choices=CONV_IMPLS, default=ModelConfig.conv_impl,
                         help="model.conv_impl: grouped conv1d, batched matmuls of the windows, or of banded matrices")
+    parser.add_argument("--conv-tile", type=int, default=ModelConfig.conv_tile,
+                        help="model.conv_tile: output positions per tile of banded (0: the whole signal)")
     parser.add_argument("--autocast", choices=["none", *AUTOCAST_DTYPES], default="none",
                         help="the minibatch step under torch.autocast in this dtype (compile.autocast)")
     parser.add_argument("--tf32", action="store_true", help="torch.backends.cuda.matmul.allow_tf32 = True")
@@ -130,11 +134,12 @@ def main(argv=None) -> int:
     rows = [time_update(s, args, device) for s in args.seeds]
     if args.json:
         print(json.dumps({"device": str(device), "cudagraphs": args.cudagraphs, "conv_impl": args.conv_impl,
+                          "conv_tile": args.conv_tile,
                           "autocast": args.autocast, "tf32": args.tf32, "cudnn_benchmark": args.cudnn_benchmark,
                           "rows": rows}, indent=1))
         return 0
     print(f"device {device}, {args.envs} envs x {args.steps} steps per seed, minibatch {args.minibatch}, "
-          f"{args.epochs} epochs, cudagraphs {args.cudagraphs}, conv_impl {args.conv_impl}, autocast {args.autocast}, "
+          f"{args.epochs} epochs, cudagraphs {args.cudagraphs}, conv_impl {args.conv_impl} (tile {args.conv_tile}), autocast {args.autocast}, "
           f"tf32 {args.tf32}, cudnn_benchmark {args.cudnn_benchmark}")
     print(f"{'S':>3} {'update s':>9} {'ms/step':>8} {'transitions/s':>14} {'x S=' + str(rows[0]['seeds']):>7}")
     for row in rows:

@@ -81,10 +81,13 @@ class ModelConfig:
         conv_kernel: kernel size of every conv layer.
         conv_impl: how the seed-stacked convs run: ``grouped`` (one grouped ``conv1d`` per layer,
             cuDNN / oneDNN; :class:`SeedConv1d`), ``windows`` (the scan's windows, ``Tensor.unfold``,
-            and one batched matmul per layer; :class:`SeedWindowConv1d`) or ``banded`` (each layer as
-            one batched matmul by its banded matrix, about 14x the convs' arithmetic in GEMMs the
-            tensor cores take; :class:`SeedBandedConv1d`). The same function of the same parameters
-            (up to float rounding), so checkpoints load into any of them.
+            and one batched matmul per layer; :class:`SeedWindowConv1d`) or ``banded`` (each layer's
+            output in tiles of ``conv_tile`` positions, each tile's input window times one banded
+            matrix, one batched matmul per layer; :class:`SeedBandedConv1d`). The same function of
+            the same parameters (up to float rounding), so checkpoints load into any of them.
+        conv_tile: ``banded`` only: output positions per tile (``None``: a layer's whole output, one
+            banded matrix of the whole signal). Longer tiles make larger GEMMs and redundant
+            arithmetic: about ``((tile - 1) * 2 + conv_kernel) / conv_kernel`` times the conv's.
         hidden: widths of the MLP head after the encoder.
         init_log_std: initial policy log standard deviation (before the tanh squash).
     """
@@ -95,6 +98,7 @@ class ModelConfig:
     conv_channels: tuple[int, ...] = setting((16, 32, 32), ge=1)
     conv_kernel: int = setting(5, ge=1)
     conv_impl: str = setting("grouped", choices=CONV_IMPLS)
+    conv_tile: int | None = setting(8, ge=1)
     hidden: tuple[int, ...] = setting((256, 256), ge=1)
     init_log_std: float = -0.5
 
@@ -204,72 +208,81 @@ class SeedWindowConv1d(SeedConv1d):
 class _BandedMatrix(torch.autograd.Function):
     """Seed-stacked conv weights ``[S, C_out, C_in, k]`` -> their banded matrices, flat: ``[S, size]``.
 
-    ``sources``/``targets`` ``[E]``: the matrix's ``E`` nonzero entries, as indices into the flattened
-    weights and into the flattened matrix. ``positions [C_out * C_in * k, L_out]`` and ``valid`` (same
-    shape, the weights' dtype: 1 or 0): where each weight lands, once per output position (0 where the
-    tap falls in the padding). A weight's gradient is the sum of the matrix's gradient over its
-    positions: a gather and a sum, no atomics, so deterministic; no boolean indexing, so no host sync
-    (the step is captured as a CUDA graph)."""
+    ``positions [C_out * C_in * k, T]``: where each weight lands in the flattened matrix, once per
+    output position of a tile. Every other entry is zero. A weight's gradient is the sum of the
+    matrix's gradient over its positions: a gather and a sum, no atomics (so deterministic) and no
+    boolean indexing (so no host sync: the step is captured as a CUDA graph)."""
 
     @staticmethod
-    def forward(ctx, weight, sources, targets, positions, valid, size):
-        ctx.save_for_backward(positions, valid)
+    def forward(ctx, weight, positions, size):
+        ctx.save_for_backward(positions)
         ctx.weight_shape = weight.shape
-        s = weight.shape[0]
-        return weight.new_zeros(s, size).index_copy_(1, targets, weight.reshape(s, -1)[:, sources])
+        s, copies = weight.shape[0], positions.shape[1]
+        values = weight.reshape(s, -1, 1).expand(s, -1, copies).reshape(s, -1)
+        return weight.new_zeros(s, size).index_copy_(1, positions.flatten(), values)
 
     @staticmethod
     def backward(ctx, grad):
-        positions, valid = ctx.saved_tensors
+        (positions,) = ctx.saved_tensors
         s = grad.shape[0]
         per_weight = grad[:, positions.flatten()].reshape(s, *positions.shape)
-        return (per_weight * valid).sum(-1).reshape(ctx.weight_shape), None, None, None, None, None
+        return per_weight.sum(-1).reshape(ctx.weight_shape), None, None
 
 
 class SeedBandedConv1d(SeedConv1d):
-    """:class:`SeedConv1d`'s convolutions as one batched matmul by each seed's banded matrix:
+    """:class:`SeedConv1d`'s convolutions as batched matmuls by banded matrices, on flat signals:
     ``[S, n, C_in * L_in] -> [S, n, C_out * L_out]`` (channel-major flattening, ``nn.Flatten``'s order).
 
-    A stride-``s`` convolution of a signal of fixed length ``L_in`` is a linear map; its matrix
-    ``[C_in * L_in, C_out * L_out]`` holds ``weight[o_c, i_c, t]`` at row ``i_c * L_in + l`` and column
-    ``o_c * L_out + o`` where ``l = o * stride - padding + t`` lies inside the input (zero padding
-    contributes nothing). The matrix is rebuilt from the weights at every call (a gather of
-    ``C_out * C_in * k * L_out`` entries; its gradient a sum back over them), so the parameters, and
-    so the checkpoints, are :class:`SeedConv1d`'s. It costs about ``L_in / k`` times the convolution's
-    multiply-adds, in GEMMs whose shapes suit the GPU's tensor cores (TF32 or bfloat16).
+    A stride-``s`` convolution is a linear map, and on ``T`` consecutive output positions it reads a
+    window of ``W = (T - 1) * s + k`` input positions of every channel. Each layer cuts its output into
+    ``G`` tiles of ``T`` positions (``tile``; the last tile may overhang the end and is cropped), takes
+    the zero-padded input's ``G`` windows (``Tensor.unfold``) and multiplies each by one banded matrix
+    ``[C_in * W, C_out * T]`` holding ``weight[o_c, i_c, t]`` at row ``i_c * W + j * s + t`` and column
+    ``o_c * T + j``: one ``baddbmm`` of ``[S, n * G, C_in * W]`` rows per layer. The matrix is rebuilt
+    from the weights at every call (its gradient summed back over its copies), so the parameters, and
+    so the checkpoints, are :class:`SeedConv1d`'s. A tile costs about ``W / k`` times the convolution's
+    multiply-adds: a long tile buys tensor-core-sized GEMMs (TF32, bfloat16) with redundant arithmetic,
+    ``T = 1`` is :class:`SeedWindowConv1d`'s product.
 
     Args:
         layers: the ``S`` ``nn.Conv1d`` layers, as :class:`SeedConv1d`.
         in_length: ``L_in``, the input signal's length (beams after pooling, or the previous layer's output).
+        tile: output positions per tile (``None``: the whole output, one tile); the tiles are then
+            evened out, ``T = ceil(L_out / ceil(L_out / tile))``.
     """
 
-    def __init__(self, layers: Sequence[nn.Conv1d], in_length: int):
+    def __init__(self, layers: Sequence[nn.Conv1d], in_length: int, tile: int | None = None):
         super().__init__(layers)
         _, c_out, c_in, k = self.weight.shape
-        out_length = (in_length + 2 * self.padding - k) // self.stride + 1
-        self.rows, self.cols, self.out_length = c_in * in_length, c_out * out_length, out_length
-        o_c, i_c, tap, o = torch.meshgrid(torch.arange(c_out), torch.arange(c_in), torch.arange(k),
-                                          torch.arange(out_length), indexing="ij")
-        position = o * self.stride - self.padding + tap  # [C_out, C_in, k, L_out]
-        valid = (position >= 0) & (position < in_length)
-        flat = (i_c * in_length + position.clamp(0, in_length - 1)) * self.cols + o_c * out_length + o
-        weight_index = torch.arange(c_out * c_in * k).reshape(c_out, c_in, k, 1).expand_as(flat)
+        self.in_length = in_length
+        self.out_length = (in_length + 2 * self.padding - k) // self.stride + 1
+        self.tiles = 1 if tile is None else -(-self.out_length // max(1, min(tile, self.out_length)))
+        self.tile = -(-self.out_length // self.tiles)
+        self.window = (self.tile - 1) * self.stride + k
+        padded = (self.tiles * self.tile - 1) * self.stride + k  # the last tile's window ends here
+        self.pads = (self.padding, padded - in_length - self.padding)
+        o_c, i_c, tap, j = torch.meshgrid(torch.arange(c_out), torch.arange(c_in), torch.arange(k),
+                                          torch.arange(self.tile), indexing="ij")
+        self.rows, self.cols = c_in * self.window, c_out * self.tile
+        positions = (i_c * self.window + j * self.stride + tap) * self.cols + o_c * self.tile + j
         # not in the state dict: a function of the layer's shape, rebuilt with it
-        for name, value in {"band_sources": weight_index[valid], "band_targets": flat[valid],
-                            "band_positions": flat.reshape(-1, out_length),
-                            "band_valid": valid.reshape(-1, out_length).to(self.weight.dtype)}.items():
-            self.register_buffer(name, value, persistent=False)
+        self.register_buffer("band_positions", positions.reshape(-1, self.tile), persistent=False)
 
     def matrix(self) -> torch.Tensor:
-        """``[S, C_in * L_in, C_out * L_out]``: each seed's banded matrix."""
-        flat = _BandedMatrix.apply(self.weight, self.band_sources, self.band_targets, self.band_positions,
-                                   self.band_valid, self.rows * self.cols)
+        """``[S, C_in * W, C_out * T]``: each seed's banded matrix of one tile."""
+        flat = _BandedMatrix.apply(self.weight, self.band_positions, self.rows * self.cols)
         return flat.reshape(-1, self.rows, self.cols)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        s = self.weight.shape[0]
-        bias = self.bias[:, :, None].expand(s, -1, self.out_length).reshape(s, 1, self.cols)
-        return torch.baddbmm(bias, x, self.matrix())
+        s, n = x.shape[:2]
+        c_out, c_in = self.weight.shape[1:3]
+        padded = F.pad(x.reshape(s, n, c_in, self.in_length), self.pads)
+        windows = padded.unfold(-1, self.window, self.tile * self.stride)  # [S, n, C_in, G, W]
+        rows = windows.transpose(2, 3).reshape(s, n * self.tiles, self.rows)
+        bias = self.bias[:, :, None].expand(s, c_out, self.tile).reshape(s, 1, self.cols)
+        y = torch.baddbmm(bias, rows, self.matrix())  # [S, n * G, C_out * T]
+        y = y.reshape(s, n, self.tiles, c_out, self.tile).transpose(2, 3).reshape(s, n, c_out, -1)
+        return y[..., : self.out_length].reshape(s, n, c_out * self.out_length)
 
     def from_scan(self, scan: torch.Tensor) -> torch.Tensor:
         """One-channel scans ``[S, n, L]`` are already flat."""
@@ -312,7 +325,7 @@ class NavEncoder(nn.Module):
         self.register_buffer("velocity_scale", torch.as_tensor(velocity_scale, dtype=torch.float32))
         stacks = list(zip(*convs))
         if cfg.conv_impl == "banded":
-            self.convs = nn.ModuleList(SeedBandedConv1d(stacked, length)
+            self.convs = nn.ModuleList(SeedBandedConv1d(stacked, length, cfg.conv_tile)
                                        for stacked, length in zip(stacks, conv_input_lengths(num_beams, cfg)))
         else:
             layer = SeedWindowConv1d if cfg.conv_impl == "windows" else SeedConv1d

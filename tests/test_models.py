@@ -33,10 +33,11 @@ def test_seed_layers_compute_each_seed_s_own_layer():
     assert windows.shape == (3, 10, 23, 6)
     for s, conv in enumerate(convs):
         torch.testing.assert_close(windows[s].transpose(-1, -2), conv(x[s]), rtol=1e-5, atol=1e-5)
-    banded = SeedBandedConv1d(convs, in_length=45)(x.flatten(2))  # flat, channel-major: [S, n, C_in * L] -> [S, n, C_out * L_out]
-    assert banded.shape == (3, 10, 6 * 23)
-    for s, conv in enumerate(convs):
-        torch.testing.assert_close(banded[s].reshape(10, 6, 23), conv(x[s]), rtol=1e-5, atol=1e-5)
+    for tile in (1, 4, 7, None):  # tiles of 1, 4 (the last cropped: 6 x 4 > 23), 6 (evened out), the whole signal
+        banded = SeedBandedConv1d(convs, in_length=45, tile=tile)(x.flatten(2))  # flat: [S, n, C_in * L] -> [S, n, C_out * L_out]
+        assert banded.shape == (3, 10, 6 * 23)
+        for s, conv in enumerate(convs):
+            torch.testing.assert_close(banded[s].reshape(10, 6, 23), conv(x[s]), rtol=1e-5, atol=1e-5)
     y = torch.randn(3, 10, 7)
     for layers in (linears, [nn.Linear(7, 1) for _ in range(3)]):  # one output: the row-wise product
         out = SeedLinear(layers)(y)
