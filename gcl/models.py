@@ -4,8 +4,9 @@ Seeds as a batch dimension. Every layer holds the weights of ``S`` independent n
 stacked along a leading seed dimension (``num_seeds``), and one call runs all of them: the
 linear layers are batched matrix products (``torch.baddbmm``) and the convolutions grouped
 convolutions with one group per seed (or, with ``conv_impl="windows"``, batched matrix products
-of the scan's windows; with ``conv_impl="banded"``, batched products by each layer's banded
-matrix), so ``S`` networks cost one kernel per layer instead of ``S``. Inputs follow one layout convention,
+of the scan's windows; with ``conv_impl="banded"``, batched products of tiles of the signal by
+banded matrices), so ``S`` networks cost one kernel per layer instead of ``S``. Inputs follow one
+layout convention,
 *seed-major*: the leading batch dimension has ``S * k`` rows, rows ``[s * k, (s + 1) * k)``
 belong to seed ``s`` (``[S * N]`` envs, ``[S * N, T]`` collected batches, ``[S, B]``
 minibatches all qualify). With ``S = 1`` these are ordinary networks over any batch.
