@@ -17,7 +17,8 @@ preset's batch (2048 envs x 32 steps per seed, minibatches of 4096, 5 epochs: 80
 
 Backend switches that can be timed: ``--conv-impl`` (``model.conv_impl``: how the seed-stacked
 convs run; ``--conv-tile``: ``model.conv_tile`` of ``banded``, 0 for the whole signal),
-``--autocast bf16`` runs the minibatch step's loss (and so its backward) under ``torch.autocast`` in bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of ``gcl train``; a change of the
+``--autocast bf16`` runs the minibatch step's loss (and so its backward) under ``torch.autocast`` in
+bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of ``gcl train``; a change of the
 arithmetic), ``--tf32`` lets float32 matmuls use TF32 tensor cores
 (``torch.backends.cuda.matmul.allow_tf32``, set before any network is built; also a change of the
 arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner.
@@ -139,8 +140,8 @@ def main(argv=None) -> int:
                           "rows": rows}, indent=1))
         return 0
     print(f"device {device}, {args.envs} envs x {args.steps} steps per seed, minibatch {args.minibatch}, "
-          f"{args.epochs} epochs, cudagraphs {args.cudagraphs}, conv_impl {args.conv_impl} (tile {args.conv_tile}), autocast {args.autocast}, "
-          f"tf32 {args.tf32}, cudnn_benchmark {args.cudnn_benchmark}")
+          f"{args.epochs} epochs, cudagraphs {args.cudagraphs}, conv_impl {args.conv_impl} (tile {args.conv_tile}), "
+          f"autocast {args.autocast}, tf32 {args.tf32}, cudnn_benchmark {args.cudnn_benchmark}")
     print(f"{'S':>3} {'update s':>9} {'ms/step':>8} {'transitions/s':>14} {'x S=' + str(rows[0]['seeds']):>7}")
     for row in rows:
         print(f"{row['seeds']:>3} {row['update_s']:>9.3f} {row['step_ms']:>8.2f} {row['transitions_per_s']:>14,.0f} "

@@ -129,18 +129,12 @@ def interior_density(grids: torch.Tensor) -> torch.Tensor:
 def row_measures(real_tasks: TaskSet, tasks: torch.Tensor, lengths: np.ndarray | None = None) -> dict[str, torch.Tensor]:
     """:data:`ROW_MEASURES` of every real task: ``{"task_density": [K], "task_path_length": [K]}`` float64.
 
-    ``lengths``: the tasks' shortest paths (m) where already known (Manual CL's order); else the task
-    set's, computed where it lacks them. Without a route for every task the path length is left out
-    (its mean would be infinite); the curriculum then logs a sample's, as for the teacher's tasks.
+    ``lengths``: the tasks' shortest paths (m) where already known (Manual CL's order); else
+    :func:`path_lengths`. Without a route for every task the path length is left out (its mean would
+    be infinite); the curriculum then logs a sample's, as for the teacher's tasks.
     """
     out = {"task_density": interior_density(tasks).double()}
-    if lengths is None:
-        lengths = np.asarray(real_tasks.path_length, dtype=np.float64).copy()
-        missing = np.isnan(lengths)
-        if missing.any():
-            from barn_nav.maps.paths import shortest_paths
-
-            lengths[missing] = shortest_paths(real_tasks.grids[missing])[0]
+    lengths = path_lengths(real_tasks) if lengths is None else lengths
     if np.isfinite(lengths).all():
         out["task_path_length"] = torch.from_numpy(np.asarray(lengths, dtype=np.float64))
     return out
@@ -240,14 +234,20 @@ class Curriculum:
         self.transform.load_curriculum_state(state["transform"])
 
 
-def _difficulty(real_tasks: TaskSet) -> np.ndarray:
-    """Shortest path length (m) of every task, computed where the task set lacks it."""
+def path_lengths(real_tasks: TaskSet) -> np.ndarray:
+    """Shortest path length (m) of every task, computed where the task set lacks it (not finite: no route)."""
     lengths = np.asarray(real_tasks.path_length, dtype=np.float64).copy()
     missing = np.isnan(lengths)
     if missing.any():
         from barn_nav.maps.paths import shortest_paths
 
         lengths[missing] = shortest_paths(real_tasks.grids[missing])[0]
+    return lengths
+
+
+def _difficulty(real_tasks: TaskSet) -> np.ndarray:
+    """Manual CL's order: :func:`path_lengths`, every task with a route."""
+    lengths = path_lengths(real_tasks)
     if not np.isfinite(lengths).all():
         bad = int(np.flatnonzero(~np.isfinite(lengths))[0])
         raise TaskError(f"training task {real_tasks.names[bad]} has no route from start to goal")

@@ -205,6 +205,11 @@ class CurriculumTransform(Transform):
             self._tasks_on = self.sampler.tasks.to(self.device, self.task_dtype)
         return self._tasks_on
 
+    def _measures_on_device(self) -> torch.Tensor:
+        if self._measures_on is None or self._measures_on.device != self.device:
+            self._measures_on = self._measures.to(self.device)
+        return self._measures_on
+
     def _replace_on_device(self, slots: torch.Tensor, rows: torch.Tensor) -> None:
         """Give the slots where ``slots [M]`` the sampler's rows ``rows [M]`` (device draws, at once)."""
         tasks = self._tasks_on_device()[rows]
@@ -217,9 +222,7 @@ class CurriculumTransform(Transform):
         self.tally[3] += given
         self.tally[4] += given
         if self._measures is not None:
-            if self._measures_on is None or self._measures_on.device != self.device:
-                self._measures_on = self._measures.to(self.device)
-            self.tally[len(TALLY):] += torch.where(slots[:, None], self._measures_on[rows], 0.0).sum(0)
+            self.tally[len(TALLY):] += torch.where(slots[:, None], self._measures_on_device()[rows], 0.0).sum(0)
 
     def record(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         """One step's bookkeeping from ``next_tensordict``'s reward and done (device ops only).
