@@ -4,7 +4,7 @@
                                     [--epochs 5] [--reps 3] [--device cpu|cuda] [--cudagraphs]
                                     [--conv-impl grouped|windows|banded] [--conv-tile T|0]
                                     [--autocast bf16] [--tf32]
-                                    [--cudnn-benchmark] [--json]
+                                    [--cudnn-benchmark] [--profile K] [--json]
 
 ``gcl bench train`` times whole iterations (collection, update, curriculum) of a config. This script
 isolates the update: for each ``S`` of ``--seeds`` it builds the default networks
@@ -23,6 +23,11 @@ arithmetic), ``--tf32`` lets float32 matmuls use TF32 tensor cores
 (``torch.backends.cuda.matmul.allow_tf32``, set before any network is built; also a change of the
 arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner.
 
+``--profile K`` then runs one more update of each ``S`` under :mod:`torch.profiler` and prints its
+kernels (CUDA; on the CPU its operators): how many calls, their total time, and the ``K`` that took
+the most, each with its calls and time. It answers what bounds a step: a few long kernels (the
+arithmetic) or many short ones (their count).
+
 Columns: seconds per update, milliseconds per gradient step, and the update's rate in transitions
 per second (``S * envs * steps / seconds``); ``x S=first`` is a row's rate over the first row's.
 This folder is not part of the installed package; ``gcl`` must be importable (``pip install -e .``).
@@ -33,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections import defaultdict
 
 import torch
 from tensordict import TensorDict
@@ -105,8 +111,37 @@ def time_update(seeds: int, args, device: torch.device) -> dict:
     seconds = (time.perf_counter() - t0) / args.reps
     per_seed = args.envs * args.steps
     steps = args.epochs * max(1, per_seed // min(args.minibatch, per_seed))
-    return {"seeds": seeds, "update_s": seconds, "step_ms": seconds / steps * 1e3, "gradient_steps": steps,
-            "transitions_per_s": n * args.steps / seconds, "first_update_s": first_s}
+    row = {"seeds": seeds, "update_s": seconds, "step_ms": seconds / steps * 1e3, "gradient_steps": steps,
+           "transitions_per_s": n * args.steps / seconds, "first_update_s": first_s}
+    if args.profile:
+        row["profile"] = profile_update(agent, batch, device, args.profile)
+    return row
+
+
+def profile_update(agent: PPOAgent, batch: TensorDict, device: torch.device, top: int) -> dict:
+    """One more ``agent.update(batch)`` under :mod:`torch.profiler`: its kernels on a GPU (operators on the
+    CPU), as ``{"calls", "total_ms", "wall_ms", "top": [{"name", "calls", "total_ms"}, ...]}``."""
+    from torch.profiler import ProfilerActivity, profile
+
+    cuda = device.type == "cuda"
+    activities = [ProfilerActivity.CPU, ProfilerActivity.CUDA] if cuda else [ProfilerActivity.CPU]
+    sync = torch.cuda.synchronize if cuda else (lambda: None)
+    with profile(activities=activities) as prof:
+        t0 = time.perf_counter()
+        agent.update(batch)
+        sync()
+        wall = time.perf_counter() - t0
+    kind = torch.autograd.DeviceType.CUDA if cuda else torch.autograd.DeviceType.CPU
+    totals: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])  # name -> [calls, microseconds]
+    for event in prof.events():
+        if event.device_type == kind and (cuda or event.cpu_parent is None):  # CPU: top-level operators only
+            entry = totals[event.name]
+            entry[0] += 1
+            entry[1] += event.time_range.elapsed_us()
+    ranked = sorted(totals.items(), key=lambda item: -item[1][1])
+    return {"calls": int(sum(c for c, _ in totals.values())), "total_ms": sum(t for _, t in totals.values()) / 1e3,
+            "wall_ms": wall * 1e3,
+            "top": [{"name": name, "calls": int(c), "total_ms": t / 1e3} for name, (c, t) in ranked[:top]]}
 
 
 def main(argv=None) -> int:
@@ -127,6 +162,8 @@ def main(argv=None) -> int:
                         help="the minibatch step under torch.autocast in this dtype (compile.autocast)")
     parser.add_argument("--tf32", action="store_true", help="torch.backends.cuda.matmul.allow_tf32 = True")
     parser.add_argument("--cudnn-benchmark", action="store_true", help="torch.backends.cudnn.benchmark = True")
+    parser.add_argument("--profile", type=int, default=0, metavar="K",
+                        help="one more update of each S under torch.profiler: its kernel count and top K kernels")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
@@ -146,6 +183,14 @@ def main(argv=None) -> int:
     for row in rows:
         print(f"{row['seeds']:>3} {row['update_s']:>9.3f} {row['step_ms']:>8.2f} {row['transitions_per_s']:>14,.0f} "
               f"{row['transitions_per_s'] / rows[0]['transitions_per_s']:>7.2f}")
+    for row in rows:
+        if "profile" in row:
+            prof = row["profile"]
+            what = "kernels" if device.type == "cuda" else "top-level operators"
+            print(f"\nS={row['seeds']}, one update profiled ({prof['wall_ms']:.1f} ms wall): {prof['calls']:,} {what}, "
+                  f"{prof['total_ms']:.1f} ms in all")
+            for entry in prof["top"]:
+                print(f"  {entry['total_ms']:9.2f} ms {entry['calls']:7,}x  {entry['name'][:100]}")
     return 0
 
 

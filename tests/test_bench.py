@@ -150,3 +150,16 @@ def test_ppo_update_benchmark_times_the_step_under_bf16_autocast(capsys, load_sc
                         "--reps", "1", "--device", "cpu", "--autocast", "bf16", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["autocast"] == "bf16" and out["rows"][0]["gradient_steps"] == 2
+
+
+def test_ppo_update_benchmark_profiles_one_more_update(capsys, load_script):
+    # on the CPU the profile lists the update's top-level operators: the convolutions' and the
+    # optimiser's among them, their calls summing to the count reported
+    script = load_script("benchmarks/ppo_update.py")
+    assert script.main(["--seeds", "1", "--envs", "4", "--steps", "4", "--minibatch", "8", "--epochs", "1",
+                        "--reps", "1", "--device", "cpu", "--profile", "500", "--json"]) == 0
+    prof = json.loads(capsys.readouterr().out)["rows"][0]["profile"]
+    names = {entry["name"] for entry in prof["top"]}
+    assert "aten::conv1d" in names and any(name.startswith("Optimizer.step") for name in names)
+    assert sum(entry["calls"] for entry in prof["top"]) == prof["calls"] > 0
+    assert 0 < prof["total_ms"] and 0 < prof["wall_ms"]
