@@ -112,14 +112,21 @@ def clip_grad_norm_per_seed(params: Sequence[torch.Tensor], max_norm: float, num
     """``torch.nn.utils.clip_grad_norm_`` for each seed of seed-stacked ``params`` (leading dim ``S``).
 
     Seed ``s``'s gradients (``p.grad[s]`` for every ``p``) are scaled by
-    ``min(1, max_norm / (norm_s + 1e-6))``. Returns the norms before clipping, ``[S]``.
+    ``min(1, max_norm / (norm_s + 1e-6))``, where ``norm_s`` is the 2-norm of the per-parameter norms
+    (as torch's clip). Returns the norms before clipping, ``[S]``.
+
+    As torch's own clip (``foreach=True``), the norms of all ``S x P`` gradient slices are one
+    ``_foreach_norm`` and the scaling ``S`` ``_foreach_mul_`` calls, about ``S + 8`` kernels whatever
+    the number ``P`` of parameters (a loop over the parameters takes ``3 P``). Seed ``s``'s arithmetic
+    does not depend on the other seeds: a seed's slice of a stacked gradient is its gradient alone.
     """
     grads = [p.grad for p in params if p.grad is not None]
-    squares = torch.stack([g.reshape(num_seeds, -1).float().square().sum(1) for g in grads]).sum(0)
-    norm = squares.sqrt()
+    slices = [[g.view(num_seeds, -1)[s] for g in grads] for s in range(num_seeds)]  # [S][P] flat views
+    norms = torch.stack(torch._foreach_norm([g for seed in slices for g in seed])).float()  # [S * P]
+    norm = torch.linalg.vector_norm(norms.reshape(num_seeds, len(grads)), dim=1)
     coef = (max_norm / (norm + 1e-6)).clamp(max=1.0)
-    for g in grads:
-        g.mul_(coef.reshape(num_seeds, *[1] * (g.ndim - 1)).to(g.dtype))
+    for s, seed in enumerate(slices):
+        torch._foreach_mul_(seed, coef[s].to(grads[0].dtype))
     return norm
 
 

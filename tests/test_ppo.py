@@ -263,3 +263,39 @@ def test_the_minibatch_step_returns_a_tensordict_as_cuda_graph_capture_requires(
     assert isinstance(out, TensorDict)
     assert out["scalars"].shape == (1, len(agent.scalar_names))
     assert torch.isfinite(out["scalars"]).all()
+
+
+def test_per_seed_gradient_clip_is_torch_clip_of_each_seed_in_a_constant_number_of_ops():
+    """Each seed's slice of stacked gradients is clipped exactly as ``clip_grad_norm_`` clips that seed
+    alone, and the clip's operator count grows with the seeds, not with the parameters."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    from gcl.ppo import clip_grad_norm_per_seed
+
+    class CountOps(TorchDispatchMode):
+        calls = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            self.calls += func.overloadpacket not in (torch.ops.aten.view, torch.ops.aten.select)
+            return func(*args, **(kwargs or {}))
+
+    gen = torch.Generator().manual_seed(0)
+    shapes = [(16, 5), (16,), (32, 16, 5), (32,), (256, 736), (256,), (4, 256), (4,)]
+    for seeds in (1, 3):
+        params = [torch.nn.Parameter(torch.zeros(seeds, *shape)) for shape in shapes]
+        for i, p in enumerate(params):  # seed 0 is clipped, the last seed (norm < 1) is not
+            p.grad = torch.randn(p.shape, generator=gen) * torch.linspace(1e-2, 1e-3, seeds).view(-1, *[1] * len(shapes[i]))
+        alone = [[torch.nn.Parameter(p[s].detach().clone()) for p in params] for s in range(seeds)]
+        for s, seed_params in enumerate(alone):
+            for q, p in zip(seed_params, params):
+                q.grad = p.grad[s].clone()
+        with CountOps() as count:
+            norms = clip_grad_norm_per_seed(params, 1.0, seeds)
+        assert count.calls <= 8 + 2 * seeds < 3 * len(params)
+        for s, seed_params in enumerate(alone):
+            norm = torch.nn.utils.clip_grad_norm_(seed_params, 1.0)
+            assert torch.equal(norms[s], norm)
+            for q, p in zip(seed_params, params):
+                assert torch.equal(q.grad, p.grad[s])
+        if seeds == 3:
+            assert norms[0] > 1.0 > norms[-1]
