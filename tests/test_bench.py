@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import torch
 
@@ -98,13 +100,16 @@ def test_bench_rejects_a_bad_size(capsys):
     assert "at least 1" in capsys.readouterr().err
 
 
-def test_bench_train_times_real_iterations_and_leaves_no_run_behind(capsys, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    assert main(["bench", "train", "--iterations", "2", "--warmup", "1", "--profile", "5", "--json",
-                 "preset=smoke", "trainer.frames_per_env=8", "env.num_envs=4"]) == 0
-    result = json.loads(capsys.readouterr().out)
-    assert result["method"] == "base_rl" and result["backend"] == "mujoco" and result["num_envs"] == 4
-    assert result["frames_per_iteration"] == 32 and result["iterations"] == 2
+def test_bench_train_times_real_iterations_and_leaves_no_run_behind(tmp_path):
+    # a fresh process on the mjx backend: mujoco.mjx prints on its first import (its optional warp
+    # backend is missing here), and --json's stdout must still be the JSON alone
+    done = subprocess.run([sys.executable, "-m", "gcl", "bench", "train", "--iterations", "1", "--warmup", "0",
+                           "--profile", "5", "--json", "preset=smoke", "env.backend=mjx", "trainer.frames_per_env=4",
+                           "env.num_envs=4"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout)
+    assert result["method"] == "base_rl" and result["backend"] == "mjx" and result["num_envs"] == 4
+    assert result["frames_per_iteration"] == 16 and result["iterations"] == 1
     assert 0 < result["collect_s"] < result["iteration_s"] and result["update_s"] > 0
     assert result["train_steps_per_s"] < result["collect_steps_per_s"]
     assert "function calls" in result["profile"]

@@ -21,9 +21,11 @@ See ``docs/benchmarks.md``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import json
+import sys
 
 from barn_nav.bench import REFERENCE_WARMUP_STEPS, WARMUP_STEPS
 from gcl.errors import UserError
@@ -148,7 +150,7 @@ def _bench_env(args) -> int:
                 except Exception as exc:  # e.g. out of GPU memory: report it, keep the other rows
                     failures.append({"name": "reference", "num_envs": num_envs, "error": _first_line(exc)})
     if args.json:
-        print(json.dumps([dataclasses.asdict(r) for r in results] + failures, indent=2))
+        _print_json(args, [dataclasses.asdict(r) for r in results] + failures)
     else:
         print(format_table(results))
         for failure in failures:
@@ -172,7 +174,7 @@ def _bench_parts(args) -> int:
                          sim=_sim_settings(args.sim),
                          check_actions=args.action_check, stack=functools.partial(training_stack, seed=args.seed))
     if args.json:
-        print(json.dumps([dataclasses.asdict(p) for p in parts], indent=2))
+        _print_json(args, [dataclasses.asdict(p) for p in parts])
     else:
         print(f"{args.backend}, {args.num_envs} envs, {args.reps} calls per part")
         print(format_parts(parts))
@@ -188,7 +190,7 @@ def _bench_maps(args) -> int:
         raise UserError(f"--n must be at least 1, got {args.n}")
     result = bench_maps(n=args.n, seed=args.seed)
     if args.json:
-        print(json.dumps(result, indent=2))
+        _print_json(args, result)
     else:
         print("\n".join(f"{key:<14} {value:,.3f}" for key, value in result.items()))
     return 0
@@ -204,7 +206,7 @@ def _bench_train(args) -> int:
         raise UserError(f"overrides must be key=value, got {' '.join(bad)}")
     result = bench_train(args.overrides, iterations=args.iterations, warmup=args.warmup, profile=args.profile)
     if args.json:
-        print(json.dumps(dataclasses.asdict(result), indent=2))
+        _print_json(args, dataclasses.asdict(result))
         return 0
     if result.profile:
         print(result.profile)
@@ -218,6 +220,19 @@ def _bench_train(args) -> int:
     return 0
 
 
+def _print_json(args, result) -> None:
+    print(json.dumps(result, indent=2), file=args.json_out)
+
+
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
-    return {"env": _bench_env, "parts": _bench_parts, "maps": _bench_maps, "train": _bench_train}[args.what](args)
+    bench = {"env": _bench_env, "parts": _bench_parts, "maps": _bench_maps, "train": _bench_train}[args.what]
+    if not args.json:
+        return bench(args)
+    # --json: stdout carries the JSON alone. What prints while the benchmark runs in this process goes to
+    # stderr (mujoco.mjx prints two lines on import when its optional warp backend is missing: `bench
+    # train` with the mjx backend imports it here; `env` and `parts` run their rows in child processes,
+    # which redirect the same way)
+    args.json_out = sys.stdout
+    with contextlib.redirect_stdout(sys.stderr):
+        return bench(args)
