@@ -209,25 +209,30 @@ class SeedWindowConv1d(SeedConv1d):
 class _BandedMatrix(torch.autograd.Function):
     """Seed-stacked conv weights ``[S, C_out, C_in, k]`` -> their banded matrices, flat: ``[S, size]``.
 
-    ``positions [C_out * C_in * k, T]``: where each weight lands in the flattened matrix, once per
-    output position of a tile. Every other entry is zero. A weight's gradient is the sum of the
-    matrix's gradient over its positions: a gather and a sum, no atomics (so deterministic) and no
-    boolean indexing (so no host sync: the step is captured as a CUDA graph)."""
+    ``source [P]`` and ``targets [P]``: the flat index of a weight and where in the flat matrix it
+    lands, for each of its copies (once per output position of a tile). Every other entry is zero.
+    ``positions [C_out * C_in * k, T]``: where each weight's ``T`` copies land, and ``inside`` (same
+    shape, 0 / 1; ``None``: all) whether they land at all (with the padding folded into the matrix, a
+    copy that would meet padding does not; its position is then any entry's). A weight's gradient is
+    the sum of the matrix's gradient over its copies: a gather and a sum, no atomics (so
+    deterministic) and no boolean indexing (so no host sync: the step is captured as a CUDA graph)."""
 
     @staticmethod
-    def forward(ctx, weight, positions, size):
-        ctx.save_for_backward(positions)
+    def forward(ctx, weight, source, targets, positions, inside, size):
+        ctx.save_for_backward(positions, inside)
         ctx.weight_shape = weight.shape
-        s, copies = weight.shape[0], positions.shape[1]
-        values = weight.reshape(s, -1, 1).expand(s, -1, copies).reshape(s, -1)
-        return weight.new_zeros(s, size).index_copy_(1, positions.flatten(), values)
+        s = weight.shape[0]
+        values = weight.reshape(s, -1).index_select(1, source)
+        return weight.new_zeros(s, size).index_copy_(1, targets, values)
 
     @staticmethod
     def backward(ctx, grad):
-        (positions,) = ctx.saved_tensors
+        positions, inside = ctx.saved_tensors
         s = grad.shape[0]
-        per_weight = grad[:, positions.flatten()].reshape(s, *positions.shape)
-        return per_weight.sum(-1).reshape(ctx.weight_shape), None, None
+        per_copy = grad.index_select(1, positions.flatten()).reshape(s, *positions.shape)
+        if inside is not None:
+            per_copy = per_copy * inside
+        return per_copy.sum(-1).reshape(ctx.weight_shape), None, None, None, None, None
 
 
 class SeedBandedConv1d(SeedConv1d):
@@ -243,7 +248,10 @@ class SeedBandedConv1d(SeedConv1d):
     from the weights at every call (its gradient summed back over its copies), so the parameters, and
     so the checkpoints, are :class:`SeedConv1d`'s. A tile costs about ``W / k`` times the convolution's
     multiply-adds: a long tile buys tensor-core-sized GEMMs (TF32, bfloat16) with redundant arithmetic,
-    ``T = 1`` is :class:`SeedWindowConv1d`'s product.
+    ``T = 1`` is :class:`SeedWindowConv1d`'s product. With one tile (``tile=None``) the zero padding is
+    folded into the matrix, whose rows that would only meet it are dropped: the matrix is
+    ``[C_in * L_in, C_out * L_out]`` and the layer one ``baddbmm`` of its flat input as it comes (no
+    pad, no window, and so neither's copies nor their backward).
 
     Args:
         layers: the ``S`` ``nn.Conv1d`` layers, as :class:`SeedConv1d`.
@@ -264,23 +272,37 @@ class SeedBandedConv1d(SeedConv1d):
         self.pads = (self.padding, padded - in_length - self.padding)
         o_c, i_c, tap, j = torch.meshgrid(torch.arange(c_out), torch.arange(c_in), torch.arange(k),
                                           torch.arange(self.tile), indexing="ij")
-        self.rows, self.cols = c_in * self.window, c_out * self.tile
-        positions = (i_c * self.window + j * self.stride + tap) * self.cols + o_c * self.tile + j
-        # not in the state dict: a function of the layer's shape, rebuilt with it
-        self.register_buffer("band_positions", positions.reshape(-1, self.tile), persistent=False)
+        # one tile: the zero padding folded into the matrix (the rows that would only meet it dropped), so
+        # the layer multiplies its flat input as it comes, without a pad or a window
+        self.folded = self.tiles == 1
+        length = in_length if self.folded else self.window
+        at = j * self.stride + tap - (self.padding if self.folded else 0)  # the input position a copy meets
+        inside = ((at >= 0) & (at < length)).reshape(-1, self.tile)
+        self.rows, self.cols = c_in * length, c_out * self.tile
+        positions = ((i_c * length + at) * self.cols + o_c * self.tile + j).reshape(-1, self.tile)
+        weight_index = torch.arange(positions.shape[0])[:, None].expand_as(positions)
+        # not in the state dict: functions of the layer's shape, rebuilt with it
+        self.register_buffer("band_source", weight_index[inside], persistent=False)
+        self.register_buffer("band_targets", positions[inside], persistent=False)
+        self.register_buffer("band_positions", torch.where(inside, positions, 0), persistent=False)
+        self.register_buffer("band_inside", None if inside.all() else inside.float(), persistent=False)
 
     def matrix(self) -> torch.Tensor:
-        """``[S, C_in * W, C_out * T]``: each seed's banded matrix of one tile."""
-        flat = _BandedMatrix.apply(self.weight, self.band_positions, self.rows * self.cols)
+        """``[S, rows, C_out * T]``: each seed's banded matrix of one tile (``rows``: ``C_in * L_in``
+        with one tile, whose padding is folded in, else ``C_in * W``)."""
+        flat = _BandedMatrix.apply(self.weight, self.band_source, self.band_targets, self.band_positions,
+                                   self.band_inside, self.rows * self.cols)
         return flat.reshape(-1, self.rows, self.cols)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         s, n = x.shape[:2]
         c_out, c_in = self.weight.shape[1:3]
+        bias = self.bias[:, :, None].expand(s, c_out, self.tile).reshape(s, 1, self.cols)
+        if self.folded:  # [S, n, C_in * L_in] @ [C_in * L_in, C_out * L_out]
+            return torch.baddbmm(bias, x.reshape(s, n, self.rows), self.matrix())
         padded = F.pad(x.reshape(s, n, c_in, self.in_length), self.pads)
         windows = padded.unfold(-1, self.window, self.tile * self.stride)  # [S, n, C_in, G, W]
         rows = windows.transpose(2, 3).reshape(s, n * self.tiles, self.rows)
-        bias = self.bias[:, :, None].expand(s, c_out, self.tile).reshape(s, 1, self.cols)
         y = torch.baddbmm(bias, rows, self.matrix())  # [S, n * G, C_out * T]
         y = y.reshape(s, n, self.tiles, c_out, self.tile).transpose(2, 3).reshape(s, n, c_out, -1)
         return y[..., : self.out_length].reshape(s, n, c_out * self.out_length)

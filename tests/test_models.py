@@ -93,15 +93,16 @@ def test_a_batch_that_is_not_seed_major_is_an_error():
         actor(observations(torch.Generator().manual_seed(0))[:3])
 
 
-@pytest.mark.parametrize("conv_impl", [impl for impl in CONV_IMPLS if impl != "grouped"])
-def test_the_conv_implementations_are_one_network(conv_impl):
+@pytest.mark.parametrize("conv_impl, conv_tile", [(impl, 8) for impl in CONV_IMPLS if impl != "grouped"]
+                         + [("banded", None)])  # one tile: the padding folded into the matrix
+def test_the_conv_implementations_are_one_network(conv_impl, conv_tile):
     """``model.conv_impl`` changes how the convs run, not the function: the same seed's networks agree, in their
     outputs and their gradients, and a checkpoint of one loads into the other."""
     cfg = ModelConfig(conv_channels=(4, 8), hidden=(16,))
     nets = {}
     for impl in ("grouped", conv_impl):
         torch.manual_seed(0)
-        nets[impl] = make_agent_modules(dataclasses.replace(cfg, conv_impl=impl), Specs())
+        nets[impl] = make_agent_modules(dataclasses.replace(cfg, conv_impl=impl, conv_tile=conv_tile), Specs())
     assert nets["grouped"][0].state_dict().keys() == nets[conv_impl][0].state_dict().keys()
     td = observations(torch.Generator().manual_seed(3))
     outputs, grads = {}, {}
