@@ -19,7 +19,12 @@ ppo:
 method:
   log:
     path_length_interval: 4  # the curriculum log's path lengths (host, ~3.5 ms a task) every 4th iteration
+model:
+  conv_impl: banded      # the convs as batched matmuls of each layer's whole signal (one banded matrix) ...
+  conv_tile: null
 compile:
   cudagraphs: true       # the policy's network and the PPO minibatch step replayed as CUDA graphs
-  # compile.autocast=bf16 (the PPO loss's hidden layers in bfloat16) is faster for 5 batched seeds and
-  # slower for one (docs/benchmarks.md): off here, on in the paper experiment's command
+  tf32: true             # ... on TF32 tensor cores: the fastest update measured, same validation success
+                         # (docs/training.md, "Why the defaults")
+  # compile.autocast=bf16 (the PPO loss's hidden layers in bfloat16): off; with these convs the 5-seed
+  # update is as fast in TF32 (docs/benchmarks.md)
