@@ -3,7 +3,7 @@
     python benchmarks/ppo_update.py [--seeds 1 5] [--envs 2048] [--steps 32] [--minibatch 4096]
                                     [--epochs 5] [--reps 3] [--device cpu|cuda] [--cudagraphs]
                                     [--conv-impl grouped|windows|banded] [--conv-tile T|0]
-                                    [--autocast bf16] [--tf32]
+                                    [--autocast bf16] [--tf32] [--advantage-once]
                                     [--cudnn-benchmark] [--profile K] [--json]
 
 ``gcl bench train`` times whole iterations (collection, update, curriculum) of a config. This script
@@ -21,7 +21,9 @@ convs run; ``--conv-tile``: ``model.conv_tile`` of ``banded``, 0 for the whole s
 bfloat16 (``PPOAgent(autocast="bf16")``, ``compile.autocast`` of ``gcl train``; a change of the
 arithmetic), ``--tf32`` lets float32 matmuls use TF32 tensor cores
 (``torch.backends.cuda.matmul.allow_tf32``, set before any network is built; also a change of the
-arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner.
+arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner. ``--advantage-once`` estimates the
+advantages once per batch instead of before every epoch (``ppo.advantage_every_epoch=false``; a change
+of the algorithm, not of the arithmetic).
 
 ``--profile K`` then runs one more update of each ``S`` under :mod:`torch.profiler` and prints its
 kernels (CUDA; on the CPU its operators): how many calls, their total time, and the ``K`` that took
@@ -94,7 +96,8 @@ def time_update(seeds: int, args, device: torch.device) -> dict:
     model = ModelConfig(conv_impl=args.conv_impl, conv_tile=args.conv_tile or None)
     actor, critic = make_agent_modules(model, BarnSpecs(n, device), initialisers)
     actor, critic = actor.to(device), critic.to(device)
-    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs),
+    ppo = PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs, advantage_every_epoch=not args.advantage_once)
+    agent = PPOAgent(actor, critic, ppo,
                      seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs,
                      autocast=None if args.autocast == "none" else args.autocast)
     gen = torch.Generator(device=device).manual_seed(0)
@@ -162,6 +165,8 @@ def main(argv=None) -> int:
                         help="the minibatch step under torch.autocast in this dtype (compile.autocast)")
     parser.add_argument("--tf32", action="store_true", help="torch.backends.cuda.matmul.allow_tf32 = True")
     parser.add_argument("--cudnn-benchmark", action="store_true", help="torch.backends.cudnn.benchmark = True")
+    parser.add_argument("--advantage-once", action="store_true",
+                        help="advantages once per batch, not before every epoch (ppo.advantage_every_epoch=false)")
     parser.add_argument("--profile", type=int, default=0, metavar="K",
                         help="one more update of each S under torch.profiler: its kernel count and top K kernels")
     parser.add_argument("--json", action="store_true")
@@ -174,11 +179,13 @@ def main(argv=None) -> int:
         print(json.dumps({"device": str(device), "cudagraphs": args.cudagraphs, "conv_impl": args.conv_impl,
                           "conv_tile": args.conv_tile,
                           "autocast": args.autocast, "tf32": args.tf32, "cudnn_benchmark": args.cudnn_benchmark,
+                          "advantage_once": args.advantage_once,
                           "rows": rows}, indent=1))
         return 0
     print(f"device {device}, {args.envs} envs x {args.steps} steps per seed, minibatch {args.minibatch}, "
           f"{args.epochs} epochs, cudagraphs {args.cudagraphs}, conv_impl {args.conv_impl} (tile {args.conv_tile}), "
-          f"autocast {args.autocast}, tf32 {args.tf32}, cudnn_benchmark {args.cudnn_benchmark}")
+          f"autocast {args.autocast}, tf32 {args.tf32}, cudnn_benchmark {args.cudnn_benchmark}, "
+          f"advantage once {args.advantage_once}")
     print(f"{'S':>3} {'update s':>9} {'ms/step':>8} {'transitions/s':>14} {'x S=' + str(rows[0]['seeds']):>7}")
     for row in rows:
         print(f"{row['seeds']:>3} {row['update_s']:>9.3f} {row['step_ms']:>8.2f} {row['transitions_per_s']:>14,.0f} "

@@ -3,7 +3,8 @@
 :class:`PPOAgent` owns an actor/critic pair and updates it from one collected
 batch at a time, in the manner of TorchRL's ``sota-implementations/ppo``:
 per epoch, advantages are recomputed with the current critic (one pass over the
-batch values both the observations and, shifted a step, the next observations), the keys the
+batch values both the observations and, shifted a step, the next observations; with
+``advantage_every_epoch=False`` once per batch, as CleanRL does), the keys the
 loss reads are flattened and shuffled in one gather, the shuffled batch is cut
 into contiguous minibatches, and each minibatch takes one clipped-gradient Adam
 step on ``loss_objective + loss_critic + loss_entropy``.
@@ -70,6 +71,10 @@ class PPOConfig:
         critic_coeff: weight of the value loss.
         loss_critic_type: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
         normalize_advantage: standardise advantages within each minibatch.
+        advantage_every_epoch: estimate the advantages again with the current critic before every
+            epoch (TorchRL's ``sota-implementations/ppo``); ``False``: once per batch, before the first
+            epoch (CleanRL's and Stable-Baselines3's PPO), which saves ``epochs - 1`` critic passes
+            over the batch.
         max_grad_norm: global gradient-norm clip.
         anneal_lr: decay the learning rate linearly to 0 over training (``set_progress``).
     """
@@ -84,6 +89,7 @@ class PPOConfig:
     critic_coeff: float = setting(0.5, ge=0)
     loss_critic_type: str = setting("l2", choices=("l2", "l1", "smooth_l1"))
     normalize_advantage: bool = True
+    advantage_every_epoch: bool = True
     max_grad_norm: float = setting(1.0, gt=0)
     anneal_lr: bool = False
 
@@ -238,7 +244,8 @@ class PPOAgent:
         offsets = (torch.arange(s) * per_seed)[:, None]
         truncated = self.truncated_steps(batch)
         for epoch in range(self.cfg.epochs):
-            self.estimate_advantage(batch, truncated)
+            if epoch == 0 or self.cfg.advantage_every_epoch:
+                self.estimate_advantage(batch, truncated)
             # one shuffling gather per epoch, each seed's order from its own generator; minibatch i
             # is then the contiguous [S, mb] block i of the gathered batch (a view)
             order = torch.stack([torch.randperm(per_seed, generator=g) for g in self._shuffle]) + offsets

@@ -252,6 +252,19 @@ def test_one_critic_pass_gives_the_values_of_the_next_observations(seeds):
     torch.testing.assert_close(got["value_target"], target)
 
 
+@pytest.mark.parametrize("every_epoch", [True, False])
+def test_advantages_are_estimated_before_every_epoch_or_once_per_batch(every_epoch):
+    torch.manual_seed(0)
+    actor, critic = make_agent_modules(SMALL, Specs)
+    batch = collected_batch(actor, torch.Generator().manual_seed(0), steps=6)
+    agent = PPOAgent(actor, critic, PPOConfig(minibatch_size=64, epochs=3, advantage_every_epoch=every_epoch), seeds=(0,))
+    before = agent.estimate_advantage(batch.clone(), agent.truncated_steps(batch))
+    agent.update(batch)  # leaves the last estimate in the batch
+    for key in ("advantage", "value_target"):
+        # once per batch: the critic of before the update; every epoch: the critic after two epochs' steps
+        assert torch.equal(batch[key], before[key]) is not every_epoch
+
+
 def test_the_minibatch_step_returns_a_tensordict_as_cuda_graph_capture_requires():
     # tensordict's CudaGraphModule (compile.cudagraphs on a GPU) captures only functions that return a
     # tensor collection; the step's per-seed scalars travel as its "scalars" entry [S, k]
