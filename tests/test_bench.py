@@ -41,14 +41,15 @@ def test_random_actions_fill_the_action_spec_without_reading_the_device(host_rea
 def test_bench_env_times_each_size_and_the_reference_beside_it(capfd, taskset_path):
     # a small task pool: an mjx env prepares its pool's route fields first (the default's 210 take ~10 s here)
     assert main(["bench", "env", "--backend", "mjx", "--device", "cpu", "--tasks", str(taskset_path),
-                 "--num-envs", "3", "4", "--steps", "2",
+                 "--num-envs", "2", "3", "--steps", "2",
                  "--warmup-steps", "1", "--reference-steps", "1", "--reference-warmup-steps", "0",
-                 "--reference-substeps", "1", "--reference-max-envs", "3", "--reference-batch", "2", "--json"]) == 0
+                 "--reference-substeps", "1", "--reference-max-envs", "2", "--reference-batch", "1", "--json"]) == 0
     # capfd: what the spawned benchmark processes print (mujoco.mjx does on import) must not reach the JSON
     rows = [(r["name"], r["num_envs"], r["batch"], r["substeps"], r["warmup_steps"])
             for r in json.loads(capfd.readouterr().out)]
-    # no reference above --reference-max-envs; its 3 worlds are stepped as sub-batches of 2 and 1
-    assert rows == [("env", 3, None, None, 1), ("reference", 3, 2, 1, 0), ("env", 4, None, None, 1)]
+    # no reference above --reference-max-envs; its 2 worlds are stepped as 2 sub-batches of 1 (of one
+    # shape, so the reference's step compiles once)
+    assert rows == [("env", 2, None, None, 1), ("reference", 2, 1, 1, 0), ("env", 3, None, None, 1)]
     assert main(["bench", "env", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--no-reference"]) == 0
     table = capfd.readouterr().out.splitlines()
     assert table[0].endswith("env / this") and table[2].endswith("1.00x")
