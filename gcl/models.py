@@ -213,7 +213,8 @@ class _BandedMatrix(torch.autograd.Function):
     lands, for each of its copies (once per output position of a tile). Every other entry is zero.
     ``positions [C_out * C_in * k, T]``: where each weight's ``T`` copies land, and ``inside`` (same
     shape, 0 / 1; ``None``: all) whether they land at all (with the padding folded into the matrix, a
-    copy that would meet padding does not; its position is then any entry's). A weight's gradient is
+    copy that would meet padding does not: its position is then entry 0, whose gradient ``inside``
+    masks out). A weight's gradient is
     the sum of the matrix's gradient over its copies: a gather and a sum, no atomics (so
     deterministic) and no boolean indexing (so no host sync: the step is captured as a CUDA graph)."""
 
