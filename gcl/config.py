@@ -170,13 +170,16 @@ class CompileConfig:
     default, since the first iteration then pays the compile time (``docs/training.md``).
 
     Attributes:
-        update: compile each agent's PPO minibatch loss, and with it its backward
-            (:class:`~gcl.ppo.PPOAgent` ``compile=``).
-        policy: compile the collector's policy (``Collector(compile_policy=...)``); not with ``cudagraphs``.
+        update: compile each agent's PPO minibatch step: loss, backward, clip and Adam
+            (:class:`~gcl.ppo.PPOAgent` ``compile=``). Faster on the GPU, but there (inductor, an H100)
+            Base RL learnt less with it than without (``docs/training.md``, "Why the defaults"); off in
+            every preset.
+        policy: compile the collection's policy network (:func:`gcl.env_stack.collection_policy`); not
+            with ``cudagraphs``.
         mode: ``torch.compile`` mode (``None``: torch's default; ``"reduce-overhead"`` adds CUDA graphs).
         backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
-        cudagraphs: replay the collector's policy as CUDA graphs (``Collector(cudagraph_policy=True)``);
-            CUDA only.
+        cudagraphs: replay the collection's policy network and each agent's PPO minibatch step as CUDA
+            graphs (tensordict's ``CudaGraphModule``); CUDA only.
         autocast: run each agent's PPO minibatch loss (and so its backward) under ``torch.autocast`` in
             this dtype (``bf16``); ``None``: float32. Parameters, Adam and the collection's policy stay
             float32. It changes the arithmetic.

@@ -689,6 +689,9 @@ PROTOCOL_CHOICES: tuple[tuple[str, str], ...] = (
     ("ppo.minibatch_size", "validation success of Base RL `fast`, 3 seeds, 40 iterations: 87.3% with 4096 "
                            "against 66.7% with 16384 (first picked on test success of older code, 2026-12-12; "
                            "the validation maps give the same answer)"),
+    ("trainer.frames_per_env", "the host's time (16 steps x 4096 envs: the same 65,536-step batch as 32 x 2048 "
+                               "in half the step calls); validation success of Base RL `fast`, 3 seeds, 40 "
+                               "iterations: 82.5% with 16 x 4096 against 85.7% with 32 x 2048"),
     ("trainer.iterations", "the GPU time the experiment had; checked against Base RL's validation plateau "
                            "(above)"),
     ("compile.autocast", "the GPU time (bf16: 18-24% off a 5-seed iteration); validation success of Base RL "

@@ -1,15 +1,15 @@
 # @package _global_
 # The GPU default: thousands of envs on MJX, short rollouts, 80 gradient steps per batch.
-# 300 iterations = 19.7 M student env-steps (2048 envs x 32 steps x 300), past where Base RL's
+# 300 iterations = 19.7 M student env-steps (4096 envs x 16 steps x 300), past where Base RL's
 # validation success levels off (docs/training.md). Seeds batch: seeds=[0,1,2,3,4] trains five at once.
 env:
   backend: mjx
-  num_envs: 2048
+  num_envs: 4096         # x 16 steps: the 65,536-step batch of 2048 x 32 in half the host's step calls
   check_actions: false   # squashed-Gaussian actions are inside the spec by construction
   train_time_limit_s: 20 # training episodes end at 20 s (a success takes ~6 s); evaluation keeps BARN's 100 s
 trainer:
   iterations: 300
-  frames_per_env: 32
+  frames_per_env: 16     # (same validation success, docs/training.md "Why the defaults")
   eval_interval: 25
   checkpoint_interval: 25
   overlap_curriculum: true  # the curricula's update beside the agents' PPO updates (same arithmetic, tested)
