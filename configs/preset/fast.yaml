@@ -9,7 +9,7 @@ env:
   train_time_limit_s: 20 # training episodes end at 20 s (a success takes ~6 s); evaluation keeps BARN's 100 s
 trainer:
   iterations: 300
-  frames_per_env: 16     # (same validation success, docs/training.md "Why the defaults")
+  frames_per_env: 16     # (validation success within its learning check's rule: docs/training.md, "Why the defaults")
   eval_interval: 25
   checkpoint_interval: 25
   overlap_curriculum: true  # the curricula's update beside the agents' PPO updates (same arithmetic, tested)
