@@ -206,36 +206,6 @@ class SeedWindowConv1d(SeedConv1d):
         return x.transpose(-1, -2).flatten(2)
 
 
-class _BandedMatrix(torch.autograd.Function):
-    """Seed-stacked conv weights ``[S, C_out, C_in, k]`` -> their banded matrices, flat: ``[S, size]``.
-
-    ``source [P]`` and ``targets [P]``: the flat index of a weight and where in the flat matrix it
-    lands, for each of its copies (once per output position of a tile). Every other entry is zero.
-    ``positions [C_out * C_in * k, T]``: where each weight's ``T`` copies land, and ``inside`` (same
-    shape, 0 / 1; ``None``: all) whether they land at all (with the padding folded into the matrix, a
-    copy that would meet padding does not: its position is then entry 0, whose gradient ``inside``
-    masks out). A weight's gradient is
-    the sum of the matrix's gradient over its copies: a gather and a sum, no atomics (so
-    deterministic) and no boolean indexing (so no host sync: the step is captured as a CUDA graph)."""
-
-    @staticmethod
-    def forward(ctx, weight, source, targets, positions, inside, size):
-        ctx.save_for_backward(positions, inside)
-        ctx.weight_shape = weight.shape
-        s = weight.shape[0]
-        values = weight.reshape(s, -1).index_select(1, source)
-        return weight.new_zeros(s, size).index_copy_(1, targets, values)
-
-    @staticmethod
-    def backward(ctx, grad):
-        positions, inside = ctx.saved_tensors
-        s = grad.shape[0]
-        per_copy = grad.index_select(1, positions.flatten()).reshape(s, *positions.shape)
-        if inside is not None:
-            per_copy = per_copy * inside
-        return per_copy.sum(-1).reshape(ctx.weight_shape), None, None, None, None, None
-
-
 class SeedBandedConv1d(SeedConv1d):
     """:class:`SeedConv1d`'s convolutions as batched matmuls by banded matrices, on flat signals:
     ``[S, n, C_in * L_in] -> [S, n, C_out * L_out]`` (channel-major flattening, ``nn.Flatten``'s order).
@@ -281,19 +251,28 @@ class SeedBandedConv1d(SeedConv1d):
         inside = ((at >= 0) & (at < length)).reshape(-1, self.tile)
         self.rows, self.cols = c_in * length, c_out * self.tile
         positions = ((i_c * length + at) * self.cols + o_c * self.tile + j).reshape(-1, self.tile)
-        weight_index = torch.arange(positions.shape[0])[:, None].expand_as(positions)
-        # not in the state dict: functions of the layer's shape, rebuilt with it
-        self.register_buffer("band_source", weight_index[inside], persistent=False)
+        copy_index = torch.arange(inside.numel()).reshape(inside.shape)
+        # not in the state dict: functions of the layer's shape, rebuilt with it. Which of the weights'
+        # copies land in the matrix (None: all of them; with the padding folded in, a copy that would
+        # meet the padding does not) and where, each index once
+        self.register_buffer("band_copies", None if inside.all() else copy_index[inside], persistent=False)
         self.register_buffer("band_targets", positions[inside], persistent=False)
-        self.register_buffer("band_positions", torch.where(inside, positions, 0), persistent=False)
-        self.register_buffer("band_inside", None if inside.all() else inside.float(), persistent=False)
 
     def matrix(self) -> torch.Tensor:
         """``[S, rows, C_out * T]``: each seed's banded matrix of one tile (``rows``: ``C_in * L_in``
-        with one tile, whose padding is folded in, else ``C_in * W``)."""
-        flat = _BandedMatrix.apply(self.weight, self.band_source, self.band_targets, self.band_positions,
-                                   self.band_inside, self.rows * self.cols)
-        return flat.reshape(-1, self.rows, self.cols)
+        with one tile, whose padding is folded in, else ``C_in * W``).
+
+        Each weight is copied ``T`` times (once per output position of the tile) and the copies that
+        land are put in place. Every index of the two index ops is distinct, so their backward (a
+        gather and a scatter-add of one value per entry) is deterministic, and a weight's gradient is
+        the sum of its copies' (the expand's backward). No custom ``autograd.Function``: on the GPU
+        ``torch.compile`` (inductor, torch 2.11) gave the one this replaced zero gradients."""
+        s = self.weight.shape[0]
+        copies = self.weight.reshape(s, -1, 1).expand(-1, -1, self.tile).reshape(s, -1)  # [S, C_out * C_in * k * T]
+        if self.band_copies is not None:
+            copies = copies.index_select(1, self.band_copies)
+        flat = self.weight.new_zeros(s, self.rows * self.cols).index_copy(1, self.band_targets, copies)
+        return flat.reshape(s, self.rows, self.cols)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         s, n = x.shape[:2]
