@@ -171,9 +171,9 @@ class CompileConfig:
 
     Attributes:
         update: compile each agent's PPO minibatch step: loss, backward, clip and Adam
-            (:class:`~gcl.ppo.PPOAgent` ``compile=``). Faster on the GPU, but there (inductor, an H100)
-            Base RL learnt less with it than without (``docs/training.md``, "Why the defaults"); off in
-            every preset.
+            (:class:`~gcl.ppo.PPOAgent` ``compile=``). On an H100 it takes about 17% off a one-seed
+            update for about 36 s more warm-up a process, which pays after some 800 iterations
+            (``docs/training.md``); off in every preset.
         policy: compile the collection's policy network (:func:`gcl.env_stack.collection_policy`); not
             with ``cudagraphs``.
         mode: ``torch.compile`` mode (``None``: torch's default; ``"reduce-overhead"`` adds CUDA graphs).

@@ -265,8 +265,9 @@ class SeedBandedConv1d(SeedConv1d):
         Each weight is copied ``T`` times (once per output position of the tile) and the copies that
         land are put in place. Every index of the two index ops is distinct, so their backward (a
         gather and a scatter-add of one value per entry) is deterministic, and a weight's gradient is
-        the sum of its copies' (the expand's backward). No custom ``autograd.Function``: on the GPU
-        ``torch.compile`` (inductor, torch 2.11) gave the one this replaced zero gradients."""
+        the sum of its copies' (the expand's backward). No custom ``autograd.Function``: under
+        ``torch.compile`` on CUDA (torch 2.11, inductor and ``aot_eager`` alike) one gave these weights
+        zero gradients."""
         s = self.weight.shape[0]
         copies = self.weight.reshape(s, -1, 1).expand(-1, -1, self.tile).reshape(s, -1)  # [S, C_out * C_in * k * T]
         if self.band_copies is not None:

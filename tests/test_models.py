@@ -45,6 +45,27 @@ def test_seed_layers_compute_each_seed_s_own_layer():
             torch.testing.assert_close(out[s], layer(y[s]), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="needs a CUDA device"))])
+@pytest.mark.parametrize("tile", [4, None])
+def test_a_compiled_banded_conv_gets_the_eager_gradients(device, tile):
+    """``torch.compile`` (dynamo + AOTAutograd) traces the banded matrix's construction, so a compiled
+    update trains the conv weights: a custom ``autograd.Function`` here once got zero weight gradients
+    under ``torch.compile`` on CUDA (not on the CPU)."""
+    torch.manual_seed(0)
+    conv = SeedBandedConv1d([nn.Conv1d(2, 4, 5, stride=2, padding=2) for _ in range(2)], in_length=30, tile=tile)
+    conv = conv.to(device)
+    x, r = torch.randn(2, 8, 2 * 30, device=device), torch.randn(2, 8, 4 * 15, device=device)
+    grads = []
+    for forward in (conv, torch.compile(conv, backend="aot_eager")):
+        conv.zero_grad(set_to_none=True)
+        (forward(x) * r).sum().backward()
+        grads.append((conv.weight.grad.clone(), conv.bias.grad.clone()))
+    (weight, bias), (weight_compiled, bias_compiled) = grads
+    assert weight.abs().amin() > 0
+    assert torch.equal(weight_compiled, weight) and torch.equal(bias_compiled, bias)
+
+
 def test_squashed_normal_is_torchrl_s_tanh_normal():
     torch.manual_seed(0)
     loc, scale = torch.randn(256, 2), torch.rand(256, 2) + 0.1
