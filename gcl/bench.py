@@ -23,14 +23,15 @@ def training_stack(env, seed: int = 0):
 
     The curriculum is Base RL's (``build_curriculum`` of the default ``MethodConfig``: a uniform
     real task per episode, drawn on the device, ``seed`` its generator's) over the env's task pool.
-    The world's benchmarks take it as ``stack=functools.partial(training_stack, seed=seed)``.
+    The world's benchmarks take it as ``stack=functools.partial(training_stack, seed=seed)``. On a CUDA
+    device its per-step bookkeeping replays as a CUDA graph, as in ``gcl train preset=fast``.
     """
     from barn_nav.maps import TaskSet
     from gcl.curriculum import MethodConfig, build_curriculum
     from gcl.env_stack import CurriculumEnv
 
     curriculum = build_curriculum(MethodConfig(), TaskSet.from_grids(env.tasks.cpu().numpy()), env.num_envs, seed=seed)
-    return CurriculumEnv(env, curriculum)
+    return CurriculumEnv(env, curriculum, cuda_graphs=env.device.type == "cuda")
 
 
 def env_stack(backend: str = "mjx", num_envs: int = 1024, device=None, seed: int = 0, tasks=None,

@@ -178,8 +178,9 @@ class CompileConfig:
             with ``cudagraphs``.
         mode: ``torch.compile`` mode (``None``: torch's default; ``"reduce-overhead"`` adds CUDA graphs).
         backend: ``torch.compile`` backend (``"inductor"``; ``"aot_eager"`` traces without generating code).
-        cudagraphs: replay the collection's policy network and each agent's PPO minibatch step as CUDA
-            graphs (tensordict's ``CudaGraphModule``); CUDA only.
+        cudagraphs: replay as CUDA graphs each agent's PPO minibatch step (tensordict's
+            ``CudaGraphModule``) and, per collection step, the policy's network with its sampling and each
+            curriculum's bookkeeping (:class:`~gcl.cuda_graphs.GraphedFunction`); CUDA only.
         autocast: run each agent's PPO minibatch loss (and so its backward) under ``torch.autocast`` in
             this dtype (``bf16``); ``None``: float32. Parameters, Adam and the collection's policy stay
             float32. It changes the arithmetic.

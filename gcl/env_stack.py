@@ -17,7 +17,7 @@ from typing import Any, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import CudaGraphModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl import compile_with_warmup
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -102,15 +102,13 @@ class SplitPolicy(TensorDictModuleBase):
 
 
 def collection_policy(actor, generators: Sequence[torch.Generator], compiling: CompileConfig, device: torch.device):
-    """An actor as collection calls it: its network compiled (``compile.policy``, TorchRL's ``compile_with_warmup``)
-    and/or replayed as CUDA graphs (``compile.cudagraphs``, tensordict's ``CudaGraphModule``), as TorchRL's collectors
-    do, then sampled with each seed's own generator (:class:`~gcl.models.SeededSampler`)."""
+    """An actor as collection calls it, sampled with each seed's own generator (:class:`~gcl.models.SeededSampler`):
+    its network compiled (``compile.policy``, TorchRL's ``compile_with_warmup``) or, with ``compile.cudagraphs`` on a
+    CUDA device, the network and the sampling from the drawn noise replayed as one CUDA graph."""
     net = actor.module[0]  # the TensorDictModule writing loc and scale
     if compiling.policy:
         net = compile_with_warmup(net, warmup=1, **compiling.torch_compile_kwargs())
-    if compiling.cudagraphs:
-        net = CudaGraphModule(net, device=device)
-    return SeededSampler(actor, generators, params=net)
+    return SeededSampler(actor, generators, params=net, cuda_graph=compiling.cudagraphs and device.type == "cuda")
 
 
 #: the keys of :func:`episode_stats` after ``episodes``, and the ``"next"`` entries they average
@@ -151,13 +149,15 @@ class CurriculumEnv:
         env: the ``BarnNavEnv`` (``num_envs`` = the curricula's envs together).
         curricula: a :class:`~gcl.curriculum.Curriculum`, or one per seed (all with the same slots and agents).
         rngs: the seeds' :class:`SeedRNG` (``None``: the global RNG, for a single curriculum).
+        cuda_graphs: replay each curriculum's per-step bookkeeping as one CUDA graph on a CUDA device
+            (:meth:`CurriculumTransform.use_cuda_graph <gcl.curriculum.CurriculumTransform.use_cuda_graph>`).
 
     Attributes:
         td: the carried tensordict (the next step's input), after :meth:`reset`.
         layout: the :class:`SeedLayout`.
     """
 
-    def __init__(self, env, curricula, rngs: Sequence[SeedRNG] | None = None):
+    def __init__(self, env, curricula, rngs: Sequence[SeedRNG] | None = None, cuda_graphs: bool = False):
         self.curricula = list(curricula) if isinstance(curricula, (list, tuple)) else [curricula]
         first = self.curricula[0]
         agents = 2 if first.uses_antagonist else 1
@@ -170,6 +170,7 @@ class CurriculumEnv:
         self.transforms = [c.transform for c in self.curricula]
         for transform in self.transforms:
             transform.set_device(env.device)
+            transform.use_cuda_graph(cuda_graphs)
         self.rngs = list(rngs) if rngs is not None else None
         self.td: TensorDictBase | None = None
 

@@ -40,7 +40,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import distributions as D
 from torch import nn
@@ -48,6 +48,7 @@ from torch.nn import functional as F
 from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from barn_nav.sim.config import SimConfig, check_fields, setting
+from gcl.cuda_graphs import GraphedFunction
 
 #: the implementations of the seed-stacked convolutions (``ModelConfig.conv_impl``)
 CONV_IMPLS: tuple[str, ...] = ("grouped", "windows", "banded")
@@ -476,36 +477,51 @@ class SquashedNormal(D.Distribution):
 class SeededSampler(TensorDictModuleBase):
     """Sampled actions of a seed-major batch, each seed's noise from its own generator.
 
-    Runs the actor's network (or ``params``, the same network compiled or CUDA-graphed), builds
+    Draws the noise, runs the actor's network (or ``params``, the same network compiled), builds
     its distribution and writes ``loc``, ``scale``, ``action`` and ``action_log_prob``, as the
     actor does under ``ExplorationType.RANDOM``; the noise of rows ``[s * k, (s + 1) * k)``
     comes from ``generators[s]``, so a seed's actions do not depend on which seeds run beside it.
+    With ``cuda_graph`` the network and the sampling from the drawn noise replay as one CUDA graph
+    on a CUDA device (:class:`~gcl.cuda_graphs.GraphedFunction`; the parameters are read where they
+    are, so the PPO update's in-place steps reach it): the same kernels, one launch.
 
     Args:
         actor: the (seed-stacked) actor of :func:`make_agent_modules`.
         generators: one ``torch.Generator`` per seed, on the actor's device.
         params: the module writing ``loc`` and ``scale`` (default: the actor's own, ``actor.module[0]``).
+        cuda_graph: replay the network and the sampling as one CUDA graph.
     """
 
-    def __init__(self, actor: ProbabilisticActor, generators: Sequence[torch.Generator], params=None):
+    def __init__(self, actor: ProbabilisticActor, generators: Sequence[torch.Generator], params=None,
+                 cuda_graph: bool = False):
         super().__init__()
         self.actor, self.generators = actor, list(generators)
         self.params = actor.module[0] if params is None else params
         self.in_keys = list(actor.in_keys)
         self.out_keys = ["loc", "scale", "action", "action_log_prob"]
+        self.action_dim = int(actor.module[-1].distribution_kwargs["low"].shape[-1])
+        self._act = GraphedFunction(self.act, enabled=cuda_graph)
 
     def noise(self, shape: torch.Size, device) -> torch.Tensor:
         """Standard normal ``shape`` (seed-major leading dim), seed ``s``'s block from ``generators[s]``."""
         per_seed = (shape[0] // len(self.generators), *shape[1:])
         return torch.cat([torch.randn(per_seed, generator=g, device=device) for g in self.generators])
 
+    def act(self, noise: torch.Tensor, *observation: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(loc, scale, action, action_log_prob)`` of the observation (``in_keys`` order) and standard normal
+        ``noise [*B, A]``."""
+        out = self.params(TensorDict(dict(zip(self.in_keys, observation)), batch_size=noise.shape[:-1]))
+        dist = self.actor.module[-1].get_dist(out)
+        action = dist.rsample_from(noise)
+        return out.get("loc"), out.get("scale"), action, dist.log_prob(action)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self.params(tensordict)
-        # copies: a CUDA graph's outputs are overwritten by its next replay
-        tensordict.set("loc", out.get("loc").clone()).set("scale", out.get("scale").clone())
-        dist = self.actor.module[-1].get_dist(tensordict)
-        action = dist.rsample_from(self.noise(dist.loc.shape, dist.loc.device))
-        return tensordict.set("action", action).set("action_log_prob", dist.log_prob(action))
+        observation = [tensordict.get(key) for key in self.in_keys]
+        noise = self.noise((*tensordict.batch_size, self.action_dim), observation[0].device)
+        out = self._act(noise, *observation)
+        if self._act.captured:  # copies: a replay's outputs are overwritten by the next one
+            out = [x.clone() for x in out]
+        return tensordict.update(dict(zip(self.out_keys, out)))
 
 
 # -------------------------------------------------------------------- factory

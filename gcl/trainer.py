@@ -182,8 +182,8 @@ class Trainer:
         self.curriculum = self.curricula[0]
 
         # env stack, agents, policy
-        self.env = CurriculumEnv(self.base_env, self.curricula, self.rngs)
         compiling = cfg.compile
+        self.env = CurriculumEnv(self.base_env, self.curricula, self.rngs, cuda_graphs=compiling.cudagraphs)
         torch.backends.cuda.matmul.allow_tf32 = compiling.tf32  # the process's setting: each trainer sets its own
         agent_kwargs = {"compile": compiling.torch_compile_kwargs() if compiling.update else None,
                         "cudagraphs": compiling.cudagraphs, "autocast": compiling.autocast}

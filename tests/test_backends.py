@@ -393,3 +393,29 @@ def test_restarts_on_pool_rows_and_on_the_same_task_agree_across_backends(backen
     for backend, saved in zip(backends, state):
         backend.set_state(saved)
         assert torch.equal(backend.grids, grids)
+
+
+def test_a_step_crosses_dlpack_as_one_array_each_way():
+    """The fused step's inputs (action and restart rows) and outputs (every named output of the step and of the
+    restarts) cross as single float32 arrays, and come back exactly: rows and step counts as values, flags as 0 / 1."""
+    from barn_nav.sim.mjx_backend import (FLAG_KEYS, pack_inputs, pack_outputs, to_jax, unpack_inputs,
+                                          unpack_outputs)
+
+    n = 6
+    action = torch.randn(n, 2)
+    rows = torch.tensor([0, -1, 5, 2**24 - 1, 1234567, -1])
+    jax_action, jax_rows = unpack_inputs(to_jax(pack_inputs(action, rows)))
+    assert np.array_equal(np.asarray(jax_action), action.numpy())
+    assert jax_rows.dtype == jnp.int32 and np.array_equal(np.asarray(jax_rows), rows.numpy())
+    key = jax.random.PRNGKey(0)
+    out = {"lidar": jax.random.uniform(key, (n, 9)), "goal": jnp.ones((n, 2)), "velocity": -jnp.ones((n, 2)),
+           "pose": jnp.arange(3 * n, dtype=jnp.float32).reshape(n, 3), "reward": jnp.linspace(-1, 1, n),
+           "progress": jnp.full(n, 0.25), "path_length": jnp.full(n, 3.5),
+           "step_count": jnp.array([0, 1, 2, 999, 12345, 7], jnp.int32)}
+    out.update({k: jnp.arange(n) % (i + 2) == 0 for i, k in enumerate(FLAG_KEYS)})
+    back = unpack_outputs(pack_outputs(out))
+    assert set(back) == set(out)
+    for k, v in out.items():
+        got = back[k]
+        assert got.dtype == {jnp.bool_: torch.bool, jnp.int32: torch.int32}.get(v.dtype.type, torch.float32), k
+        assert np.array_equal(got.numpy(), np.asarray(v)), k

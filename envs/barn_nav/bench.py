@@ -280,8 +280,8 @@ def bench_env_parts(backend: str = "mjx", num_envs: int = 1024, reps: int = 50, 
         jax_action = mjx_mod.to_jax(action.contiguous())
         step = jax.jit(sim._packed_step)  # not donating its state (the backend's step does)
         timed("jitted JAX step", lambda: step(sim.state, sim.pool, jax_action))
-        fused, jax_rows = jax.jit(sim._packed_step_and_reset), mjx_mod.to_jax(rows.int())
-        timed("jitted JAX step + restarts on pool tasks", lambda: fused(sim.state, sim.pool, jax_action, jax_rows))
+        fused, inputs = jax.jit(sim._packed_step_and_reset), mjx_mod.to_jax(mjx_mod.pack_inputs(action, rows))
+        timed("jitted JAX step + restarts on pool tasks", lambda: fused(sim.state, sim.pool, inputs))
         core, state = sim.core, sim.state
         scan, collides, occupancy = jax.jit(core.scan), jax.jit(core.collides), jax.jit(core.occupancy)
         distance = jax.jit(core.route_distance)

@@ -60,11 +60,14 @@ step, the row it restarts on if that step ends its episode (:meth:`restart_index
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from gcl.cuda_graphs import GraphedFunction
 from gcl.curriculum.samplers import TaskSampler
 from gcl.regret import compute_regret
 
@@ -72,6 +75,80 @@ AGENT_NAMES = ("student", "antagonist")
 
 #: the per-iteration counters of :class:`CurriculumTransform` (device, read at :meth:`~CurriculumTransform.end_iteration`)
 TALLY = ("tasks_finished", "student_return_sum", "replay_episodes", "tasks_given", "tasks_given_real")
+
+
+def _per_env(per_slot: torch.Tensor, agents: int) -> torch.Tensor:
+    """A per-slot tensor ``[M, ...]`` per env ``[A * M, ...]`` (env ``a * M + i`` is on slot ``i``; a copy)."""
+    return per_slot.repeat(agents, *[1] * (per_slot.ndim - 1))
+
+
+def _cleared(slots, slot_generation, slot_finished, return_sum, return_max, episode_count):
+    """The slot statistics after the slots where ``slots [M]`` (bool) start over: a new task generation."""
+    keep = ~slots[:, None]
+    return (slot_generation + slots, slot_finished & ~slots, torch.where(keep, return_sum, 0.0),
+            torch.where(keep, return_max, -torch.inf), torch.where(keep, episode_count, 0))
+
+
+#: the tables one step's bookkeeping (:func:`record_step`) reads and rewrites, in its argument order
+STEP_TABLES = ("episode_return", "env_generation", "slot_generation", "slot_finished", "episode_count", "return_sum",
+               "return_max", "tally")
+#: the tables it rewrites too where finished tasks are replaced on the device
+DEVICE_DRAW_TABLES = ("slot_task", "slot_index", "slot_real", "slot_given")
+
+
+def record_step(agents: int, episodes_per_task: int, tasks: torch.Tensor | None, measures: torch.Tensor | None,
+                reward: torch.Tensor, done: torch.Tensor, *tables: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """One step of :class:`CurriculumTransform`'s bookkeeping as a pure function (what its ``record`` replays).
+
+    Args:
+        agents: ``A``, agents per slot.
+        episodes_per_task: episodes every agent of a slot plays before its task is finished.
+        tasks: the device sampler's tasks ``[K, *task_shape]`` (device draws), else ``None``.
+        measures: their row measures ``[K, J]`` float64 (device draws; ``None``: none).
+        reward, done: the step's ``[N, ...]`` rewards and done flags (summed / any-ed over trailing dims).
+        tables: :data:`STEP_TABLES` (``[N]``, ``[M]``, ``[M, A]`` and the tally), then with device draws the rows
+            ``[N]`` int64 each env restarted on and :data:`DEVICE_DRAW_TABLES`.
+
+    Returns:
+        The episode returns so far ``[N, 1]``, then the new ``tables`` (the rows left out).
+    """
+    n = reward.shape[0]
+    m = n // agents
+    (episode_return, env_generation, slot_generation, slot_finished, episode_count, return_sum, return_max,
+     tally) = tables[:len(STEP_TABLES)]
+    reward = reward.reshape(n, -1).sum(-1).detach().float()
+    done = done.reshape(n, -1).any(-1)
+    ret = episode_return + reward
+    finished = _per_env(slot_finished, agents)
+    counted = (done & (env_generation == _per_env(slot_generation, agents)) & ~finished).reshape(agents, m).T  # [M, A]
+    per_slot = ret.reshape(agents, m).T
+    episode_count = episode_count + counted
+    return_sum = return_sum + torch.where(counted, per_slot, 0.0)
+    return_max = torch.where(counted, torch.maximum(return_max, per_slot), return_max)
+    tally = tally.clone()
+    tally[2] += (done & finished).sum()
+    ended = (episode_count >= episodes_per_task).all(-1) & ~slot_finished  # [M]
+    device_tables = ()
+    if tasks is not None:  # the finished slots take the rows their envs restarted on
+        rows, slot_task, slot_index, slot_real, slot_given = tables[len(STEP_TABLES):]
+        mean = return_sum[:, 0] / episode_count[:, 0].clamp_min(1)
+        tally[0] += ended.sum()
+        tally[1] += torch.where(ended, mean, 0.0).sum()
+        slot_task = torch.where(ended.reshape(-1, *[1] * (tasks.ndim - 1)), tasks[rows], slot_task)
+        device_tables = (slot_task, torch.where(ended, rows, slot_index), slot_real | ended, slot_given | ended)
+        slot_generation, slot_finished, return_sum, return_max, episode_count = _cleared(
+            ended, slot_generation, slot_finished, return_sum, return_max, episode_count)
+        given = ended.sum()
+        tally[3] += given
+        tally[4] += given
+        if measures is not None:
+            tally[len(TALLY):] += torch.where(ended[:, None], measures[rows], 0.0).sum(0)
+    else:
+        slot_finished = slot_finished | ended
+    episode_return = torch.where(done, 0.0, ret)
+    env_generation = torch.where(done, _per_env(slot_generation, agents), env_generation)
+    return (ret.unsqueeze(-1), episode_return, env_generation, slot_generation, slot_finished, episode_count,
+            return_sum, return_max, tally, *device_tables)
 
 
 class CurriculumTransform(Transform):
@@ -131,6 +208,8 @@ class CurriculumTransform(Transform):
         self._given: list[TensorDict] = []
         self._replays = 0.0
         self._device_log: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._graph_steps = False
+        self._step_fn: GraphedFunction | None = None
 
     # ----------------------------------------------------------- slot logic
     @property
@@ -171,17 +250,14 @@ class CurriculumTransform(Transform):
         return len(TALLY) + len(self.measure_names)
 
     def _per_env(self, per_slot: torch.Tensor) -> torch.Tensor:
-        """A per-slot tensor ``[M, ...]`` per env ``[N, ...]`` (env ``a * M + i`` is on slot ``i``)."""
-        return per_slot.repeat(self.agents_per_slot, *[1] * (per_slot.ndim - 1))
+        """A per-slot tensor ``[M, ...]`` per env ``[N, ...]`` (env ``a * M + i`` is on slot ``i``; a copy)."""
+        return _per_env(per_slot, self.agents_per_slot)
 
     def _clear(self, slots: torch.Tensor) -> None:
         """Start the statistics of the slots where ``slots [M]`` (bool) over: a new task generation."""
-        self.slot_generation += slots
-        self.slot_finished &= ~slots
-        keep = ~slots[:, None]
-        self.return_sum = torch.where(keep, self.return_sum, 0.0)
-        self.return_max = torch.where(keep, self.return_max, -torch.inf)
-        self.episode_count = torch.where(keep, self.episode_count, 0)
+        (self.slot_generation, self.slot_finished, self.return_sum, self.return_max,
+         self.episode_count) = _cleared(slots, self.slot_generation, self.slot_finished, self.return_sum,
+                                        self.return_max, self.episode_count)
 
     def _assign(self, slots: torch.Tensor, drawn: TensorDict) -> None:
         """Give ``slots [k]`` (host long) the sampler's tasks ``drawn`` (host TensorDict[k])."""
@@ -210,52 +286,40 @@ class CurriculumTransform(Transform):
             self._measures_on = self._measures.to(self.device)
         return self._measures_on
 
-    def _replace_on_device(self, slots: torch.Tensor, rows: torch.Tensor) -> None:
-        """Give the slots where ``slots [M]`` the sampler's rows ``rows [M]`` (device draws, at once)."""
-        tasks = self._tasks_on_device()[rows]
-        self.slot_task = torch.where(slots.reshape(-1, *[1] * len(self.task_shape)), tasks, self.slot_task)
-        self.slot_index = torch.where(slots, rows, self.slot_index)
-        self.slot_real = self.slot_real | slots
-        self.slot_given = self.slot_given | slots
-        self._clear(slots)
-        given = slots.sum()
-        self.tally[3] += given
-        self.tally[4] += given
-        if self._measures is not None:
-            self.tally[len(TALLY):] += torch.where(slots[:, None], self._measures_on_device()[rows], 0.0).sum(0)
+    def use_cuda_graph(self, enabled: bool = True) -> None:
+        """Replay each step's bookkeeping (:meth:`record`) as one CUDA graph on a CUDA device
+        (:class:`~gcl.cuda_graphs.GraphedFunction`): the same kernels, one launch."""
+        self._graph_steps = bool(enabled)
+        self._step_fn = None
+
+    def _step_function(self) -> GraphedFunction:
+        device_draws = self.draws_on_device
+        tasks = self._tasks_on_device() if device_draws else None
+        measures = self._measures_on_device() if device_draws and self._measures is not None else None
+        fn = self._step_fn
+        if fn is None or fn.constants[0] is not tasks or fn.constants[1] is not measures:
+            step = functools.partial(record_step, self.agents_per_slot, self.episodes_per_task, tasks, measures)
+            fn = self._step_fn = GraphedFunction(step, enabled=self._graph_steps, constants=(tasks, measures))
+        return fn
 
     def record(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        """One step's bookkeeping from ``next_tensordict``'s reward and done (device ops only).
+        """One step's bookkeeping from ``next_tensordict``'s reward and done (device ops only: :func:`record_step`).
 
         An env whose episode ended is taken to start its next one at once (TorchRL's
         ``step_and_maybe_reset``, or a reset right after), on the task :meth:`reset_entries` or
         :meth:`restart_index` gives it. With device draws, a slot whose task finished here takes the
         row its env restarted on (``tensordict``'s ``index_key``), or a fresh draw without one.
         """
-        n, m, a = self.num_envs, self.num_slots, self.agents_per_slot
-        reward = next_tensordict.get(self.reward_key).reshape(n, -1).sum(-1).detach().float()
-        done = next_tensordict.get(self.done_key).reshape(n, -1).any(-1)
-        ret = self.episode_return + reward
-        next_tensordict.set(self.return_key, ret.unsqueeze(-1))
-        slot_generation, finished = self._per_env(self.slot_generation), self._per_env(self.slot_finished)
-        counted = (done & (self.env_generation == slot_generation) & ~finished).reshape(a, m).T  # [M, A]
-        per_slot = ret.reshape(a, m).T
-        self.episode_count += counted
-        self.return_sum += torch.where(counted, per_slot, 0.0)
-        self.return_max = torch.where(counted, torch.maximum(self.return_max, per_slot), self.return_max)
-        self.tally[2] += (done & finished).sum()
-        ended = (self.episode_count >= self.episodes_per_task).all(-1) & ~self.slot_finished  # [M]
+        tables = [getattr(self, key) for key in STEP_TABLES]
         if self.draws_on_device:
-            mean = self.return_sum[:, 0] / self.episode_count[:, 0].clamp_min(1)
-            self.tally[0] += ended.sum()
-            self.tally[1] += torch.where(ended, mean, 0.0).sum()
             rows = tensordict.get(self.index_key, None) if self.index_key is not None else None
-            rows = self.sampler.draw(m, self.device) if rows is None else rows.reshape(n).long()
-            self._replace_on_device(ended, rows)
-        else:
-            self.slot_finished |= ended
-        self.episode_return = torch.where(done, 0.0, ret)
-        self.env_generation = torch.where(done, self._per_env(self.slot_generation), self.env_generation)
+            rows = self.sampler.draw(self.num_slots, self.device) if rows is None else rows.reshape(self.num_envs).long()
+            tables += [rows, *(getattr(self, key) for key in DEVICE_DRAW_TABLES)]
+        fn = self._step_function()
+        ret, *tables = fn(next_tensordict.get(self.reward_key), next_tensordict.get(self.done_key), *tables)
+        for key, value in zip(STEP_TABLES + (DEVICE_DRAW_TABLES if self.draws_on_device else ()), tables):
+            setattr(self, key, value)
+        next_tensordict.set(self.return_key, ret.clone() if fn.captured else ret)  # a replay's outputs are reused
         return next_tensordict
 
     def restart_index(self) -> torch.Tensor:

@@ -524,9 +524,11 @@ def _packed_step(core: MjxSim, state: SimState, pool: TaskPool | None, action):
     return state, pack_outputs(out)
 
 
-def _packed_step_and_reset(core: MjxSim, state: SimState, pool: TaskPool, action, rows):
-    state, out, restarted = core.step_and_reset(state, pool, action, rows)
-    return state, pack_outputs(out), pack_outputs(restarted)
+def _packed_step_and_reset(core: MjxSim, state: SimState, pool: TaskPool, inputs):
+    """The step and restart of :meth:`MjxSim.step_and_reset` on :func:`pack_inputs`' array; the outputs, then the
+    outputs after the restarts, as one ``[2, N, B + 15]`` array."""
+    state, out, restarted = core.step_and_reset(state, pool, *unpack_inputs(inputs))
+    return state, jnp.stack([pack_outputs(out), pack_outputs(restarted)])
 
 
 def _packed_restart(core: MjxSim, state: SimState, pool: TaskPool, mask, rows):
@@ -659,37 +661,58 @@ def route_cache_insert(cache: RouteCache, keys, grids, fields, new) -> RouteCach
                       count=jnp.minimum(start + added, capacity))
 
 
-#: the float outputs of a step after the ``lidar`` beams, side by side in one ``[N, B + 10]`` array:
-#: (key, width), width 0 for an ``[N]`` output
+#: the outputs of a step after the ``lidar`` beams, side by side in one ``[N, B + 15]`` float32 array:
+#: (key, width), width 0 for an ``[N]`` output; the flags as 0 / 1 and the step count as its value
+#: (exact: counts stay far below 2**24)
 FLOAT_TAIL: tuple[tuple[str, int], ...] = (("goal", 2), ("velocity", 2), ("pose", 3), ("reward", 0), ("progress", 0),
                                           ("path_length", 0))
-#: the bool outputs of a step, the columns of one ``[N, 4]`` array
+#: the bool outputs of a step, the columns after :data:`FLOAT_TAIL`'s
 FLAG_KEYS: tuple[str, ...] = ("terminated", "truncated", "success", "collision")
+#: columns of a packed output after the beams
+TAIL_WIDTH: int = sum(width or 1 for _, width in FLOAT_TAIL) + len(FLAG_KEYS) + 1
 
 
-def pack_outputs(out: dict) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Step outputs (:meth:`MjxSim.observe`) as three arrays: floats ``[N, B + 10]``, flags ``[N, 4]``, step counts ``[N]``.
+def pack_outputs(out: dict) -> jax.Array:
+    """Step outputs (:meth:`MjxSim.observe`) as one float32 array ``[N, B + 15]``: the beams, :data:`FLOAT_TAIL`,
+    :data:`FLAG_KEYS` (0 / 1), the step count.
 
-    Three DLPack crossings per call instead of one per output; :func:`unpack_outputs` slices
-    them back into the named outputs as views.
+    One DLPack crossing per call instead of one per output; :func:`unpack_outputs` slices it back
+    into the named outputs (views, but for the flags and the counts: one conversion each).
     """
     n = out["reward"].shape[0]
-    floats = jnp.concatenate([out["lidar"]] + [out[key].reshape(n, -1).astype(jnp.float32) for key, _ in FLOAT_TAIL],
-                             axis=1)
-    return floats, jnp.stack([out[key] for key in FLAG_KEYS], axis=1), out["step_count"]
+    columns = [out["lidar"]] + [out[key].reshape(n, -1) for key, _ in FLOAT_TAIL]
+    columns += [jnp.stack([out[key] for key in FLAG_KEYS], axis=1), out["step_count"].reshape(n, 1)]
+    return jnp.concatenate([c.astype(jnp.float32) for c in columns], axis=1)
 
 
-def unpack_outputs(packed: tuple[jax.Array, jax.Array, jax.Array]) -> dict[str, torch.Tensor]:
-    """The named torch outputs (zero-copy views) of :func:`pack_outputs`' arrays."""
-    floats, flags, counts = (to_torch(a) for a in packed)
-    col = floats.shape[1] - sum(width or 1 for _, width in FLOAT_TAIL)
-    out = {"lidar": floats[:, :col]}
+def unpack_outputs(packed: jax.Array) -> dict[str, torch.Tensor]:
+    """The named torch outputs of :func:`pack_outputs`' array ``[N, B + 15]``: float views; the flags bool and
+    the step count int32, one conversion each."""
+    return unpack_floats(to_torch(packed))
+
+
+def unpack_floats(floats: torch.Tensor) -> dict[str, torch.Tensor]:
+    """:func:`unpack_outputs` of the array as a torch tensor."""
+    col = floats.shape[-1] - TAIL_WIDTH
+    out = {"lidar": floats[..., :col]}
     for key, width in FLOAT_TAIL:
-        out[key] = floats[:, col:col + width] if width else floats[:, col]
+        out[key] = floats[..., col:col + width] if width else floats[..., col]
         col += width or 1
-    out.update({key: flags[:, i] for i, key in enumerate(FLAG_KEYS)})
-    out["step_count"] = counts
+    flags = floats[..., col:col + len(FLAG_KEYS)] != 0
+    out.update({key: flags[..., i] for i, key in enumerate(FLAG_KEYS)})
+    out["step_count"] = floats[..., -1].to(torch.int32)
     return out
+
+
+def pack_inputs(action: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """``action [N, 2]`` and pool ``rows [N]`` (int) as one float32 ``[N, 3]`` tensor: one DLPack crossing
+    (rows as values: exact below 2**24, which :meth:`MjxBackend.load_pool` checks)."""
+    return torch.cat([action.float(), rows.reshape(-1, 1).float()], 1)
+
+
+def unpack_inputs(packed) -> tuple[jax.Array, jax.Array]:
+    """:func:`pack_inputs`' ``[N, 3]`` array as ``(action [N, 2] float32, rows [N] int32)``."""
+    return packed[:, :2], packed[:, 2].astype(jnp.int32)
 
 
 #: tasks whose route fields an ``MjxBackend`` keeps (about 56 KB each)
@@ -759,8 +782,8 @@ class MjxBackend:
     def _packed_step(self, state: SimState, pool: TaskPool | None, action):
         return _packed_step(self.core, state, pool, action)
 
-    def _packed_step_and_reset(self, state: SimState, pool: TaskPool, action, rows):
-        return _packed_step_and_reset(self.core, state, pool, action, rows)
+    def _packed_step_and_reset(self, state: SimState, pool: TaskPool, inputs):
+        return _packed_step_and_reset(self.core, state, pool, inputs)
 
     @property
     def grids(self) -> torch.Tensor:
@@ -781,6 +804,8 @@ class MjxBackend:
         """
         check_reset_args(torch.ones(grids.shape[0], dtype=torch.bool, device=grids.device), grids, grids.shape[0],
                          self.core.num_slots, self.name, check_tasks)
+        if grids.shape[0] >= 2**24:  # rows cross to the step as float32 values (pack_inputs)
+            raise ValueError(f"{self.name}.load_pool: a pool of {grids.shape[0]} tasks; at most {2**24 - 1}")
         if self.pool is not None:
             self._forget_pool()
         grids = grids.to(self.device).clone()  # the pool keeps it (zero-copy): its own copy
@@ -795,12 +820,15 @@ class MjxBackend:
         self._own_grids = grids
         self.pool = None
 
-    def _check_rows(self, rows: torch.Tensor, method: str) -> jax.Array:
+    def _check_pool_rows(self, rows: torch.Tensor, method: str) -> None:
         if self.pool is None:
             raise RuntimeError(f"{self.name}.{method}: no task pool; call load_pool first")
         if rows.shape != (self.num_envs,) or rows.dtype not in (torch.int32, torch.int64):
             raise ValueError(f"{self.name}.{method}: rows must be an int tensor of shape [{self.num_envs}], "
                             f"got {rows.dtype} {list(rows.shape)}")
+
+    def _check_rows(self, rows: torch.Tensor, method: str) -> jax.Array:
+        self._check_pool_rows(rows, method)
         return to_jax(rows.to(self.device, torch.int32))
 
     def step_and_reset(self, action: torch.Tensor, rows: torch.Tensor) -> tuple[dict, dict]:
@@ -812,10 +840,11 @@ class MjxBackend:
         clamps them).
         """
         check_action(action, self.num_envs, self.name)
-        jax_rows = self._check_rows(rows, "step_and_reset")
-        jax_action = to_jax(action.to(self.device, torch.float32))
-        self.state, out, restarted = self._step_and_reset(self.state, self.pool, jax_action, jax_rows)
-        return unpack_outputs(out), unpack_outputs(restarted)
+        self._check_pool_rows(rows, "step_and_reset")
+        inputs = to_jax(pack_inputs(action.to(self.device), rows.to(self.device)))
+        self.state, both = self._step_and_reset(self.state, self.pool, inputs)
+        stepped, restarted = to_torch(both)
+        return unpack_floats(stepped), unpack_floats(restarted)
 
     def restart(self, mask: torch.Tensor, rows: torch.Tensor) -> dict[str, torch.Tensor]:
         """Restart envs where ``mask [N]`` on pool rows ``rows [N]`` (int; -1: on the task they are on).
@@ -855,7 +884,8 @@ class MjxBackend:
         if self.pool is not None:
             rows = jnp.zeros(n, jnp.int32, device=self.jax_device)
             copy = jax.tree_util.tree_map(jnp.copy, self.state)
-            jax.block_until_ready(self._step_and_reset(copy, self.pool, action, rows))
+            inputs = to_jax(pack_inputs(torch.zeros(n, 2, device=self.device), torch.zeros(n, device=self.device)))
+            jax.block_until_ready(self._step_and_reset(copy, self.pool, inputs))
             copy = jax.tree_util.tree_map(jnp.copy, self.state)
             jax.block_until_ready(self._restart(copy, self.pool, nobody, rows))
 
