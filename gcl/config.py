@@ -171,8 +171,8 @@ class CompileConfig:
 
     Attributes:
         update: compile each agent's PPO minibatch step: loss, backward, clip and Adam
-            (:class:`~gcl.ppo.PPOAgent` ``compile=``). On an H100 it takes about 17% off a one-seed
-            update for about 36 s more warm-up a process, which pays after some 800 iterations
+            (:class:`~gcl.ppo.PPOAgent` ``compile=``). On an H100 it takes about 16% off a one-seed
+            update for about 39 s more warm-up a process, which pays after some 1,000 iterations
             (``docs/training.md``); off in every preset.
         policy: compile the collection's policy network (:func:`gcl.env_stack.collection_policy`); not
             with ``cudagraphs``.

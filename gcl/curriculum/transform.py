@@ -469,8 +469,7 @@ class CurriculumTransform(Transform):
 
     # ------------------------------------------------------------ checkpoint
     #: the device tables carried by checkpoints (so a resume is exact)
-    _TABLES = ("slot_task", "slot_index", "slot_real", "slot_generation", "slot_finished", "slot_given",
-               "env_generation", "episode_return", "return_sum", "return_max", "episode_count", "tally")
+    _TABLES = STEP_TABLES + DEVICE_DRAW_TABLES
 
     def curriculum_state(self) -> dict:
         """Slot tables, sampler outputs and the running episode bookkeeping (CPU copies)."""
