@@ -4,7 +4,7 @@
                                     [--epochs 5] [--reps 3] [--device cpu|cuda] [--cudagraphs]
                                     [--conv-impl grouped|windows|banded] [--conv-tile T|0]
                                     [--autocast bf16] [--tf32] [--advantage-once]
-                                    [--cudnn-benchmark] [--profile K] [--json]
+                                    [--cudnn-benchmark] [--compile [MODE]] [--profile K] [--json]
 
 ``gcl bench train`` times whole iterations (collection, update, curriculum) of a config. This script
 isolates the update: for each ``S`` of ``--seeds`` it builds the default networks
@@ -23,7 +23,9 @@ arithmetic), ``--tf32`` lets float32 matmuls use TF32 tensor cores
 (``torch.backends.cuda.matmul.allow_tf32``, set before any network is built; also a change of the
 arithmetic), ``--cudnn-benchmark`` turns on cuDNN's autotuner. ``--advantage-once`` estimates the
 advantages once per batch instead of before every epoch (``ppo.advantage_every_epoch=false``; a change
-of the algorithm, not of the arithmetic).
+of the algorithm, not of the arithmetic). ``--compile`` hands the minibatch step to ``torch.compile``
+(inductor; ``compile.update=true`` of ``gcl train``, optionally with a ``compile.mode``), the first
+step eager (TorchRL's ``compile_with_warmup``); the untimed first update then includes the compile.
 
 ``--profile K`` then runs one more update of each ``S`` under :mod:`torch.profiler` and prints its
 kernels (CUDA; on the CPU its operators): how many calls, their total time, and the ``K`` that took
@@ -99,6 +101,7 @@ def time_update(seeds: int, args, device: torch.device) -> dict:
     ppo = PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs, advantage_every_epoch=not args.advantage_once)
     agent = PPOAgent(actor, critic, ppo,
                      seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs,
+                     compile=None if args.compile is None else {"backend": "inductor", **({"mode": args.compile} if args.compile else {})},
                      autocast=None if args.autocast == "none" else args.autocast)
     gen = torch.Generator(device=device).manual_seed(0)
     batch = random_batch(actor, n, args.steps, device, gen)
@@ -167,6 +170,8 @@ def main(argv=None) -> int:
     parser.add_argument("--cudnn-benchmark", action="store_true", help="torch.backends.cudnn.benchmark = True")
     parser.add_argument("--advantage-once", action="store_true",
                         help="advantages once per batch, not before every epoch (ppo.advantage_every_epoch=false)")
+    parser.add_argument("--compile", nargs="?", const="", default=None, metavar="MODE",
+                        help="torch.compile the minibatch step (inductor), optionally with this mode")
     parser.add_argument("--profile", type=int, default=0, metavar="K",
                         help="one more update of each S under torch.profiler: its kernel count and top K kernels")
     parser.add_argument("--json", action="store_true")
@@ -179,7 +184,7 @@ def main(argv=None) -> int:
         print(json.dumps({"device": str(device), "cudagraphs": args.cudagraphs, "conv_impl": args.conv_impl,
                           "conv_tile": args.conv_tile,
                           "autocast": args.autocast, "tf32": args.tf32, "cudnn_benchmark": args.cudnn_benchmark,
-                          "advantage_once": args.advantage_once,
+                          "advantage_once": args.advantage_once, "compile": args.compile,
                           "rows": rows}, indent=1))
         return 0
     print(f"device {device}, {args.envs} envs x {args.steps} steps per seed, minibatch {args.minibatch}, "

@@ -195,7 +195,8 @@ def test_route_cache_starts_over_when_full():
 
 def test_mjx_reset_picks_rows_on_the_device_in_both_bucket_sizes():
     """Above 64 envs a reset of few envs uses the small bucket and a mass reset the whole batch;
-    both give the state of a backend that computes every field."""
+    both give the state of a backend that computes every field (the first mass reset computes each
+    of its 5 tasks once for its 80 rows)."""
     from barn_nav.sim.mjx_backend import MjxBackend
 
     n = 80
@@ -216,3 +217,24 @@ def test_mjx_reset_picks_rows_on_the_device_in_both_bucket_sizes():
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         torch.testing.assert_close(cached.step(action)["reward"], reference.step(action)["reward"])
     assert int(cached.route_cache.count) == 5
+
+
+def test_missing_fields_gives_each_new_task_its_field_in_passes():
+    """The fields of the rows a reset lacks, in passes of ``chunk`` tasks: rows sharing a task take its
+    one field, known rows keep theirs, and a hash shared by two different grids computes both."""
+    from barn_nav.sim.mjx_backend import MjxBackend, new_route_cache, route_cache_keys
+
+    core = MjxBackend(4, device="cpu").core
+    tasks = default_taskset().grids[:4]
+    rows = [0, 1, 0, 2, 3, 1, 2, 0]  # tasks 0, 1, 2 repeated; row 4 (task 3) is known
+    grids = jnp.asarray(tasks[rows])
+    missing = jnp.asarray([True, True, True, True, False, True, True, False])  # row 7 (task 0) is known too
+    known = jnp.full((len(rows), *route.RASTER_SHAPE), -1.0)
+    keys = route_cache_keys(new_route_cache(1, (1, 1)), grids)
+    keys = keys.at[3].set(keys[1])  # task 2 at row 3 under task 1's hash: told apart by its grid
+    fields = jax.jit(core.missing_fields, static_argnames="chunk")(known, keys, grids, missing, chunk=2)
+    expected = np.asarray(route.route_field(jnp.asarray(tasks), jnp))[rows]
+    got = np.asarray(fields)
+    for i, m in enumerate(np.asarray(missing)):
+        np.testing.assert_array_equal(got[i], expected[i] if m else -1.0, err_msg=f"row {i}")
+

@@ -379,13 +379,13 @@ class MjxSim:
     def reset_masked(self, state: SimState, cache: RouteCache | None, mask, grids, bucket: int):
         """Restart the envs where ``mask [N]`` on their rows of ``grids [N, 30, 30]``, all on the device.
 
-        Two choices are made on the device, as one ``lax.switch`` (XLA reads its branch index on
-        the host: one device sync per reset): the restarted rows are gathered into ``bucket``
-        padded rows when they fit (the usual trickle of finished episodes), else into ``N``, so
-        the work scales with the rows restarted and the caller need not count them; and their
-        route fields come from ``cache``, computed (and added to it) only when some restarted
-        task is not there. ``cache=None`` computes every field and caches nothing. Returns
-        ``(state, cache, outputs)`` with the outputs of :meth:`observe`.
+        The restarted rows are gathered into ``bucket`` padded rows when they fit (the usual trickle
+        of finished episodes), else into ``N``, so the work scales with the rows restarted and the
+        caller need not count them: one ``lax.switch`` whose index XLA reads on the host (one device
+        sync per reset). Their route fields come from ``cache``; only the tasks it lacks have theirs
+        computed (:meth:`missing_fields`: once per distinct task, ``bucket`` tasks a pass) and added
+        to it. ``cache=None`` computes every field and caches nothing. Returns ``(state, cache,
+        outputs)`` with the outputs of :meth:`observe`.
         """
         n = mask.shape[0]
         sizes = (bucket, n) if bucket < n else (n,)
@@ -399,24 +399,51 @@ class MjxSim:
             def restart(size):
                 rows, at = rows_of(size)
                 return self.reset_rows(state, rows, grids[at]), cache
-
-            branches = [partial(restart, size) for size in sizes]
-            index = too_many
         else:
             keys, slot, hit = route_cache_lookup(cache, grids)
 
-            def restart(size, compute):
+            def restart(size):
                 rows, at = rows_of(size)
-                fields, new_cache = cache.fields[slot[at]], cache
-                if compute:
-                    fields = jnp.where(hit[at][:, None, None], fields, self.route_fields(grids[at]))
-                    new_cache = route_cache_insert(cache, keys[at], grids[at], fields, (rows < n) & ~hit[at])
+                missing = (rows < n) & ~hit[at]
+                fields = self.missing_fields(cache.fields[slot[at]], keys[at], grids[at], missing, chunk=bucket)
+                new_cache = route_cache_insert(cache, keys[at], grids[at], fields, missing)
                 return self.reset_rows(state, rows, grids[at], fields), new_cache
 
-            branches = [partial(restart, size, compute) for size in sizes for compute in (False, True)]
-            index = 2 * too_many + (mask & ~hit).any().astype(jnp.int32)
-        state, cache = jax.lax.switch(index, branches) if len(branches) > 1 else branches[0]()
+        branches = [partial(restart, size) for size in sizes]
+        state, cache = jax.lax.switch(too_many, branches) if len(branches) > 1 else branches[0]()
         return state, cache, self.observe(state)
+
+    def missing_fields(self, fields, keys, grids, missing, chunk: int):
+        """``fields [R, H, W]`` with the route fields of the rows where ``missing [R]`` computed.
+
+        Each distinct task among them (``keys [R, 2]`` hashes, confirmed on ``grids [R, 30, 30]``) is
+        computed once, however many rows play it (a student and its antagonist share theirs), in
+        passes of ``chunk`` tasks: a ``lax.fori_loop`` over as many passes as there are tasks to
+        compute, so a reset that brings few new tasks computes few fields whatever its row count.
+        Each field is the one :meth:`route_fields` gives the task alone (the relaxation runs every
+        row to its own fixed point).
+        """
+        r = missing.shape[0]
+        index = jnp.arange(r, dtype=jnp.int32)
+        # each missing row's representative: the first missing row with its key and its grid
+        order = jnp.lexsort((index, keys[:, 1], keys[:, 0], ~missing))
+        sorted_keys = keys[order]
+        starts = jnp.concatenate([jnp.ones(1, bool), (sorted_keys[1:] != sorted_keys[:-1]).any(-1)])
+        first = jax.lax.cummax(jnp.where(starts, index, 0))  # the sorted position of each run's start
+        representative = jnp.zeros(r, jnp.int32).at[order].set(order[first].astype(jnp.int32))
+        same = (grids[representative] == grids).reshape(r, -1).all(1)  # a hash collision computes its own
+        representative = jnp.where(missing & same, representative, index)
+        compute = missing & (representative == index)
+        passes = -(-r // chunk)
+        todo = jnp.nonzero(compute, size=passes * chunk, fill_value=r)[0].astype(jnp.int32)
+
+        def one_pass(i, fields):
+            rows = jax.lax.dynamic_slice(todo, (i * chunk,), (chunk,))
+            return fields.at[rows].set(self.route_fields(grids[jnp.minimum(rows, r - 1)]), mode="drop")
+
+        count = compute.sum(dtype=jnp.int32)
+        fields = jax.lax.fori_loop(0, (count + chunk - 1) // chunk, one_pass, fields)
+        return fields[representative]
 
     def step(self, state: SimState, action, pool: TaskPool | None = None) -> tuple[SimState, dict]:
         """One control step for every env: ``action [N, 2]`` = commanded (v, w).
