@@ -49,6 +49,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 
 from barn_nav.sim.config import SimConfig
+from gcl.config import CompileConfig
 from gcl.models import CONV_IMPLS, ModelConfig, make_agent_modules
 from gcl.ppo import AUTOCAST_DTYPES, PPOAgent, PPOConfig
 
@@ -101,7 +102,7 @@ def time_update(seeds: int, args, device: torch.device) -> dict:
     ppo = PPOConfig(minibatch_size=args.minibatch, epochs=args.epochs, advantage_every_epoch=not args.advantage_once)
     agent = PPOAgent(actor, critic, ppo,
                      seeds=tuple(range(seeds)), cudagraphs=args.cudagraphs,
-                     compile=None if args.compile is None else {"backend": "inductor", **({"mode": args.compile} if args.compile else {})},
+                     compile=None if args.compile is None else CompileConfig(mode=args.compile or None).torch_compile_kwargs(),
                      autocast=None if args.autocast == "none" else args.autocast)
     gen = torch.Generator(device=device).manual_seed(0)
     batch = random_batch(actor, n, args.steps, device, gen)

@@ -425,14 +425,9 @@ class MjxSim:
         """
         r = missing.shape[0]
         index = jnp.arange(r, dtype=jnp.int32)
-        # each missing row's representative: the first missing row with its key and its grid
-        order = jnp.lexsort((index, keys[:, 1], keys[:, 0], ~missing))
-        sorted_keys = keys[order]
-        starts = jnp.concatenate([jnp.ones(1, bool), (sorted_keys[1:] != sorted_keys[:-1]).any(-1)])
-        first = jax.lax.cummax(jnp.where(starts, index, 0))  # the sorted position of each run's start
-        representative = jnp.zeros(r, jnp.int32).at[order].set(order[first].astype(jnp.int32))
+        representative = first_with_key(keys, missing)
         same = (grids[representative] == grids).reshape(r, -1).all(1)  # a hash collision computes its own
-        representative = jnp.where(missing & same, representative, index)
+        representative = jnp.where(same, representative, index)
         compute = missing & (representative == index)
         passes = -(-r // chunk)
         todo = jnp.nonzero(compute, size=passes * chunk, fill_value=r)[0].astype(jnp.int32)
@@ -671,14 +666,23 @@ def route_cache_lookup(cache: RouteCache, grids) -> tuple[jax.Array, jax.Array, 
     return keys, slot, hit
 
 
+def first_with_key(keys, rows) -> jax.Array:
+    """``[R]`` int32: for each row where ``rows [R]`` (bool), the first such row with its key (``keys [R, 2]``);
+    for the other rows, the row itself. One sort of the rows by (not selected, key, row)."""
+    r = keys.shape[0]
+    index = jnp.arange(r, dtype=jnp.int32)
+    order = jnp.lexsort((index, keys[:, 1], keys[:, 0], ~rows))  # the selected rows first, by key, then by row
+    sorted_keys = keys[order]
+    starts = jnp.concatenate([jnp.ones(1, bool), (sorted_keys[1:] != sorted_keys[:-1]).any(-1)])
+    start = jax.lax.cummax(jnp.where(starts, index, 0))  # the sorted position of each run's first row
+    first = jnp.zeros(r, jnp.int32).at[order].set(order[start].astype(jnp.int32))
+    return jnp.where(rows, first, index)
+
+
 def route_cache_insert(cache: RouteCache, keys, grids, fields, new) -> RouteCache:
     """Add the rows where ``new [R]`` (``keys [R, 2]``, ``grids``, ``fields``); a task repeated among them once."""
-    capacity, r = cache.keys.shape[0], keys.shape[0]
-    # the first of the new rows with each key: sort the new rows by (key, row), compare neighbours
-    order = jnp.lexsort((jnp.arange(r), keys[:, 1], keys[:, 0], ~new))
-    sorted_keys, sorted_new = keys[order], new[order]
-    repeat = jnp.concatenate([jnp.zeros(1, bool), (sorted_keys[1:] == sorted_keys[:-1]).all(-1) & sorted_new[:-1]])
-    first = jnp.zeros(r, bool).at[order].set(sorted_new & ~repeat)
+    capacity = cache.keys.shape[0]
+    first = new & (first_with_key(keys, new) == jnp.arange(keys.shape[0]))  # a task repeated among them once
     added = first.sum(dtype=jnp.int32)
     start = jnp.where(cache.count + added > capacity, 0, cache.count)
     pos = jnp.where(first, start + jnp.cumsum(first, dtype=jnp.int32) - 1, capacity)  # capacity: dropped
