@@ -39,9 +39,10 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import CudaGraphModule
 from torchrl import compile_with_warmup
 from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value.functional import vec_generalized_advantage_estimate
+from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from barn_nav.sim.config import check_fields, setting
+from gcl.transfer import to_device
 
 #: loss terms summed into the optimised loss (ClipPPOLoss output keys)
 LOSS_KEYS: tuple[str, ...] = ("loss_objective", "loss_critic", "loss_entropy")
@@ -249,7 +250,7 @@ class PPOAgent:
             # one shuffling gather per epoch, each seed's order from its own generator; minibatch i
             # is then the contiguous [S, mb] block i of the gathered batch (a view)
             order = torch.stack([torch.randperm(per_seed, generator=g) for g in self._shuffle]) + offsets
-            order = order[:, : num_mb * mb].reshape(s, num_mb, mb).transpose(0, 1).reshape(-1).to(batch.device)
+            order = to_device(order[:, : num_mb * mb].reshape(s, num_mb, mb).transpose(0, 1).reshape(-1), batch.device)
             flat = batch.select(*self.minibatch_keys, strict=False).reshape(-1)
             shuffled = flat[order].reshape(num_mb, s, mb)
             for i in range(num_mb):
@@ -308,7 +309,10 @@ class PPOAgent:
     def estimate_advantage(self, batch: TensorDictBase,
                            truncated: tuple[torch.Tensor, ...] | None = None) -> TensorDictBase:
         """GAE of a collected batch ``[S * N, T]`` with the current critic: writes ``state_value``,
-        ``advantage`` and ``value_target`` ``[S * N, T, 1]`` (TorchRL's vectorised GAE, on the device).
+        ``advantage`` and ``value_target`` ``[S * N, T, 1]`` on the device: TorchRL's
+        ``generalized_advantage_estimate``, the recursion over the ``T`` steps, which reads nothing on
+        the host (its vectorised form, ``vec_generalized_advantage_estimate``, reads the trajectories'
+        lengths there: six device syncs a call, each waiting for the minibatch steps queued before it).
 
         One critic pass over the batch's observations gives both the values and, shifted by one
         step, the next values: step ``t``'s next observation is step ``t + 1``'s observation except
@@ -324,7 +328,7 @@ class PPOAgent:
         if env.numel():
             ended = self.critic(nxt.select(*keys)[env, step]).get("state_value")  # seed-major [S * K, 1]
             next_value[env, step] = torch.where(valid[:, None], ended, next_value[env, step])
-        advantage, target = vec_generalized_advantage_estimate(
+        advantage, target = generalized_advantage_estimate(
             self.cfg.gamma, self.cfg.gae_lambda, value, next_value, nxt.get("reward").to(value.dtype),
             nxt.get("done"), nxt.get("terminated"), time_dim=batch.ndim - 1)
         return batch.set("state_value", value).set("advantage", advantage).set("value_target", target)

@@ -40,6 +40,7 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOpe
 
 from barn_nav.sim.config import check_fields, setting
 from gcl.ppo import PPOAgent, PPOConfig
+from gcl.transfer import to_device
 
 STATE_KINDS = ("history", "constant")
 TASK_IN_STATE = ("latent", "noise")
@@ -121,7 +122,7 @@ class Teacher:
     # ------------------------------------------------------------------ state
     def observation(self, slots: torch.Tensor) -> torch.Tensor:
         """Teacher observation of ``slots [k]`` -> ``[k, H * (D + 1)]``."""
-        obs = self.history[slots.to(self.device)].flatten(-2)
+        obs = self.history[to_device(slots, self.device)].flatten(-2)
         return torch.zeros_like(obs) if self.cfg.state == "constant" else obs
 
     def record(self, slots: torch.Tensor, latent: torch.Tensor, student_return: torch.Tensor) -> None:
@@ -130,14 +131,14 @@ class Teacher:
         The ablations' noise replaces the latent / the return here.
         """
         k = slots.numel()
-        latent = latent.to(self.device, torch.float32)
-        perf = student_return.to(self.device, torch.float32) / self.cfg.return_scale
+        latent = to_device(latent, self.device, torch.float32)
+        perf = to_device(student_return, self.device, torch.float32) / self.cfg.return_scale
         if self.cfg.task_in_state == "noise":
-            latent = torch.randn(k, self.latent_dim, generator=self.noise).to(self.device)
+            latent = to_device(torch.randn(k, self.latent_dim, generator=self.noise), self.device)
         if self.cfg.perf_in_state == "noise":
-            perf = torch.rand(k, generator=self.noise).to(self.device)
+            perf = to_device(torch.rand(k, generator=self.noise), self.device)
         pair = torch.cat([latent, perf[:, None]], -1)
-        slots = slots.to(self.device)
+        slots = to_device(slots, self.device)
         self.history[slots] = torch.cat([pair[:, None], self.history[slots, :-1]], 1)
 
     # ----------------------------------------------------------------- acting
@@ -165,11 +166,12 @@ class Teacher:
         k = acted.batch_size[0]
         if k == 0:
             return
-        td = acted.select("observation", "action", "action_log_prob").to(self.device).clone()
+        td = acted.select("observation", "action", "action_log_prob").apply(lambda x: to_device(x, self.device).clone(),
+                                                                            device=self.device)
         false = torch.zeros(k, 1, dtype=torch.bool, device=self.device)
         td["next"] = TensorDict({
-            "observation": next_observation.to(self.device),
-            "reward": regret.to(self.device, torch.float32)[:, None],
+            "observation": to_device(next_observation, self.device),
+            "reward": to_device(regret, self.device, torch.float32)[:, None],
             "done": false, "terminated": false, "truncated": false,
         }, batch_size=[k])
         self._transitions.append(td)

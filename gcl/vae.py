@@ -38,6 +38,7 @@ from torch import nn
 from barn_nav.geometry import GRID_SIZE, WALL_ROWS
 from barn_nav.sim.config import SimConfig, check_fields, setting
 from gcl.errors import UserError
+from gcl.transfer import to_device
 
 CHECKPOINT_FORMAT = "gcl.vae/1"
 
@@ -151,15 +152,16 @@ class TaskVAE(nn.Module):
     @torch.no_grad()
     def encode(self, grids: torch.Tensor) -> torch.Tensor:
         """Posterior means ``loc [B, D]`` of ``grids [B, 30, 30]`` (bool)."""
-        td = TensorDict({"task": grids.to(self.threshold.device)}, batch_size=grids.shape[:1])
+        td = TensorDict({"task": to_device(grids, self.threshold.device)}, batch_size=grids.shape[:1])
         return self.encoder(td)["loc"]
 
     @torch.no_grad()
     def decode_raw(self, z: torch.Tensor) -> torch.Tensor:
         """Threshold the decoder for ``z [B, D]`` and force the walls: ``[B, 30, 30]`` bool (no route check)."""
-        td = TensorDict({"z": z.to(self.threshold.device)}, batch_size=z.shape[:1])
+        td = TensorDict({"z": to_device(z, self.threshold.device)}, batch_size=z.shape[:1])
         grids = torch.sigmoid(self.decoder(td)["logits"]) > self.threshold
-        grids[..., list(WALL_ROWS), :] = True
+        for row in WALL_ROWS:  # one row at a time: an index list would be copied to the device (a sync)
+            grids[..., row, :] = True
         return grids
 
     # ------------------------------------------------------------ checkpoints

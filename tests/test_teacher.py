@@ -93,3 +93,26 @@ def test_bad_config_is_a_setting_error():
         TeacherConfig(task_in_state="nothing")
     cfg = TeacherConfig(history=2, ppo=dataclasses.replace(TeacherConfig.ppo, lr=1e-3))
     assert cfg.ppo.lr == 1e-3 and cfg.ppo.epochs == 10 and isinstance(cfg.ppo, PPOConfig)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_a_teacher_on_the_gpu_waits_for_it_only_to_read_its_update_s_scalars():
+    """At an iteration boundary the teacher runs beside the agents' PPO updates on the same CUDA stream, so
+    each device sync waits for their queued steps: recording, acting and storing transitions take host
+    tensors without one, and an update syncs three times (its finiteness check, its scalars, the mean
+    regret)."""
+    from test_transfer import counting_syncs
+
+    teacher = Teacher(D, 300, TeacherConfig(), device="cuda", seed=0)
+    slots = torch.arange(300)
+    teacher.record(slots, torch.randn(300, D), torch.randn(300))  # the first call's one-off copies
+    with counting_syncs() as syncs:
+        for _ in range(2):
+            teacher.record(slots, torch.randn(300, D), torch.randn(300))
+            acted = teacher.act(slots)
+            teacher.add_transitions(acted, torch.randn(300), teacher.observation(slots))
+    assert not syncs, syncs
+    with counting_syncs() as syncs:
+        logs = teacher.update()  # 600 transitions: 10 epochs of 2 minibatches of 256
+    assert logs["teacher/transitions"] == 600.0
+    assert len(syncs) == 3, syncs

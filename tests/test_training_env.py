@@ -49,10 +49,9 @@ def backend_calls(monkeypatch):
 @pytest.mark.parametrize("method, seeds", [("base_rl", None), ("gcl", None), ("gcl", "[0,1]")])
 def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_reads, method, seeds):
     """The env stack's step and the policy read no value on the host (the action check aside: one per step when
-    on); a PPO update reads three values per epoch (TorchRL's vectorised GAE: the longest trajectory, which sizes
-    its padding), two per update (the most truncated steps of a seed, which sizes their critic pass, and the NaN
-    guard) and copies its scalars once; an iteration's other reads are the boundary's
-    (logging, the curriculum's tables, the restarts' reset)."""
+    on); a PPO update reads two values, whatever its epochs (the most truncated steps of a seed, which sizes
+    their critic pass, and the NaN guard; its GAE reads none), and copies its scalars once; an iteration's other
+    reads are the boundary's (logging, the curriculum's tables, the restarts' reset)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     trainer = Trainer(compose([*TINY, f"env.taskset={taskset_path}", f"method={method}", "ppo.epochs=3",
@@ -79,7 +78,7 @@ def test_a_training_step_reads_nothing_on_the_host(taskset_path, tmp_path, host_
         batch = trainer.env.collect(trainer.policy, 12)
         with host_reads() as counter:
             trainer.student.update(batch[: trainer.num_seeds * trainer.num_slots])
-        assert counter.count == 3 * 3 + 2  # (and one copy of the scalars to the host at the end)
+        assert counter.count == 2  # (and one copy of the scalars to the host at the end)
         with host_reads() as counter:  # a boundary's restart of every env: its checks and TorchRL's merge
             trainer.env.reset(torch.ones(trainer.num_envs, dtype=torch.bool))
         assert counter.count <= 6

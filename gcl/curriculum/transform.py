@@ -70,6 +70,7 @@ from torchrl.envs.transforms import Transform
 from gcl.cuda_graphs import GraphedFunction
 from gcl.curriculum.samplers import TaskSampler
 from gcl.regret import compute_regret
+from gcl.transfer import to_device
 
 AGENT_NAMES = ("student", "antagonist")
 
@@ -265,15 +266,15 @@ class CurriculumTransform(Transform):
         if self.slot_sample is None:  # the first draw is for every slot: it fixes the layout
             self.slot_sample = drawn[torch.zeros(self.num_slots, dtype=torch.long)].clone()
         self.slot_sample[slots] = drawn
-        at = slots.to(self.device)
+        at = to_device(slots, self.device)  # copies that do not wait for the device (the agents' updates)
         index = drawn.get("task_index", None)
         index = torch.full((slots.numel(),), -1, dtype=torch.long) if index is None else index.long()
-        self.slot_task[at] = drawn["task"].to(self.device, self.task_dtype)
-        self.slot_index[at] = index.to(self.device)
-        self.slot_real[at] = drawn["is_real"].to(self.device)
+        self.slot_task[at] = to_device(drawn["task"], self.device, self.task_dtype)
+        self.slot_index[at] = to_device(index, self.device)
+        self.slot_real[at] = to_device(drawn["is_real"], self.device)
         mask = torch.zeros(self.num_slots, dtype=torch.bool)
         mask[slots] = True
-        self._clear(mask.to(self.device))
+        self._clear(to_device(mask, self.device))
         self._given.append(drawn.select("task", "is_real"))
 
     def _tasks_on_device(self) -> torch.Tensor:
@@ -399,7 +400,7 @@ class CurriculumTransform(Transform):
         self._assign(slots, self.sampler.sample(slots))
         restart = torch.zeros(m, dtype=torch.bool)
         restart[slots] = True
-        return logs, self._per_env(restart.to(self.device))
+        return logs, self._per_env(to_device(restart, self.device))
 
     def pop_log(self) -> tuple[dict[str, float], torch.Tensor | None]:
         """``(scalars, tasks given)`` since the last call.
