@@ -166,8 +166,8 @@ class Teacher:
         k = acted.batch_size[0]
         if k == 0:
             return
-        td = acted.select("observation", "action", "action_log_prob").apply(lambda x: to_device(x, self.device).clone(),
-                                                                            device=self.device)
+        td = acted.select("observation", "action", "action_log_prob").apply(
+            lambda x: to_device(x, self.device, copy=True), device=self.device)
         false = torch.zeros(k, 1, dtype=torch.bool, device=self.device)
         td["next"] = TensorDict({
             "observation": to_device(next_observation, self.device),

@@ -14,13 +14,15 @@ from __future__ import annotations
 import torch
 
 
-def to_device(tensor: torch.Tensor, device: torch.device | str | None, dtype: torch.dtype | None = None) -> torch.Tensor:
-    """``tensor.to(device, dtype)``, without a stream sync when it copies a CPU tensor to a CUDA device.
+def to_device(tensor: torch.Tensor, device: torch.device | str | None, dtype: torch.dtype | None = None,
+              copy: bool = False) -> torch.Tensor:
+    """``tensor.to(device, dtype, copy=copy)``, without a stream sync when it copies a CPU tensor to a CUDA device.
 
     The result is the same as ``Tensor.to``'s (the same values, dtype and device; ``tensor`` itself
-    where nothing changes); only the host does not wait. ``device=None`` keeps the tensor's device.
+    where nothing changes, unless ``copy``); only the host does not wait. ``device=None`` keeps the
+    tensor's device.
     """
     device = tensor.device if device is None else torch.device(device)
-    if device.type == "cuda" and tensor.device.type == "cpu":
+    if device.type == "cuda" and tensor.device.type == "cpu":  # a new tensor whatever ``copy``
         return tensor.pin_memory().to(device, dtype, non_blocking=True)
-    return tensor.to(device, dtype)
+    return tensor.to(device, dtype, copy=copy)

@@ -29,6 +29,8 @@ def counting_syncs():
 def test_to_device_is_tensor_to_on_the_cpu():
     x = torch.arange(6).reshape(2, 3)
     assert to_device(x, "cpu") is x and to_device(x, None) is x
+    copied = to_device(x, "cpu", copy=True)
+    assert copied is not x and copied.data_ptr() != x.data_ptr() and torch.equal(copied, x)
     y = to_device(x, "cpu", torch.float32)
     assert y.dtype == torch.float32 and torch.equal(y, x.float())
 
